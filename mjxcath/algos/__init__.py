@@ -1,0 +1,55 @@
+"""Learners for mjxcath (DDPG, PPO) and the pieces they share.
+
+Shared, algorithm-agnostic modules:
+  * ``networks``: ``NetworkConfig``, ``NatureCNN``, ``MLP``, ``ObsEncoder`` (uint8 leaf -> CNN with /255,
+    float leaf -> MLP or identity, dict -> concat), ``PolicyNetwork`` (deterministic action =
+    ``tanh(out[..., :A])``), ``QNetwork``, ``ValueNetwork``.
+  * ``acting``: batched reset/step, ``ObsCodec`` (compact pixel replay), ``Transition``, ``unroll``,
+    on-device ``EpisodeStats``.
+  * ``replay``: fixed-shape time-major ring buffer on device, uniform and n-step sampling.
+  * ``evaluation``: ``make_evaluator(env, policy_apply, num_episodes, max_steps)`` -> jitted eval.
+  * ``logging``: ``progress_fn(step, metrics)`` callbacks (tqdm, CSV, TensorBoard),
+    keys ``train/*``, ``eval/*``.
+  * ``checkpoint``: orbax ``Checkpointer``, ``latest_checkpoint``, config JSON
+    (``save_config``/``load_config``).
+  * ``export``: ``export_policy`` -> ``policy.npz`` for ``mjxcath.numpy_policy.NumpyPolicy``.
+
+Algorithm module contract (``mjxcath.algos.ddpg``, ``mjxcath.algos.ppo``)::
+
+    CONFIG_CLASS                       # the frozen config dataclass (DDPGConfig / PPOConfig)
+    train(env, config, *, run_dir=None, progress_fn=None, eval_env=None, resume=False)
+        -> (policy_params, metrics)
+    restore_policy(run_dir, env) -> (network_config, policy_params, output_size)
+
+``train`` runs ``config.total_steps`` env steps (summed over parallel envs); with ``run_dir`` it writes
+``config.json``, checkpoints under ``run_dir/checkpoints`` and ``policy.npz`` at the end; ``resume=True``
+continues from the newest checkpoint in ``run_dir`` and ends with the same parameters as an uninterrupted run.
+``progress_fn(step, metrics)`` receives ``train/*`` and ``eval/*`` floats. ``policy_params`` are the params of
+a ``networks.PolicyNetwork(network_config, output_size)``, whose deterministic action ``tanh(out[..., :A])``
+is what ``export.export_policy`` writes; ``metrics`` are the last logged metrics.
+"""
+
+from mjxcath.algos.networks import MLP, NatureCNN, NetworkConfig, ObsEncoder, PolicyNetwork, QNetwork
+
+__all__ = [
+    "MLP",
+    "NatureCNN",
+    "NetworkConfig",
+    "ObsEncoder",
+    "PolicyNetwork",
+    "QNetwork",
+    "ALGOS",
+    "get_algo",
+]
+
+#: Algorithm name -> module path; modules follow the contract above.
+ALGOS: dict[str, str] = {"ddpg": "mjxcath.algos.ddpg", "ppo": "mjxcath.algos.ppo"}
+
+
+def get_algo(name: str):  # noqa: ANN201 (returns a module)
+    """The algorithm module registered under ``name`` (imported lazily)."""
+    import importlib
+
+    if name not in ALGOS:
+        raise ValueError(f"unknown algo {name!r}; available: {sorted(ALGOS)}")
+    return importlib.import_module(ALGOS[name])

@@ -1,0 +1,122 @@
+"""Checkpoints of a full training state (orbax) with the frozen config saved beside them as JSON.
+
+Layout of a run directory::
+
+    runs/<name>/config.json            # {"algo": ..., "config": {...}} of the run (written once)
+    runs/<name>/checkpoints/<step>/    # orbax StandardSave of the whole training-state pytree
+
+Orbax writes each checkpoint to a temporary folder and renames it when complete, so a run killed mid-save
+(SIGKILL) leaves only complete checkpoints behind; ``latest_checkpoint`` returns the newest complete one.
+Training states must be pytrees of arrays (use raw ``uint32`` PRNG keys, not typed keys).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import types
+import typing
+from typing import Any, TypeVar
+
+import jax
+import orbax.checkpoint as ocp
+
+T = TypeVar("T")
+CONFIG_FILE = "config.json"
+CHECKPOINT_DIR = "checkpoints"
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A (nested) dataclass config as a JSON-able dict (tuples become lists)."""
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(cls: type[T], data: dict[str, Any]) -> T:
+    """Rebuild a (nested, frozen) dataclass config from ``config_to_dict`` output; unknown keys raise."""
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields in saved config: {sorted(unknown)}")
+    for name, value in data.items():
+        hint = hints[name]
+        origin = typing.get_origin(hint)
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            value = config_from_dict(hint, value)  # type: ignore[arg-type]
+        elif (origin is tuple or hint is tuple) and isinstance(value, list):
+            value = tuple(value)
+        elif origin in (typing.Union, types.UnionType) and isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def save_config(run_dir: str, config: Any, algo: str) -> str:
+    """Write ``<run_dir>/config.json`` = ``{"algo": algo, "config": {...}}``; returns its path."""
+    os.makedirs(run_dir, exist_ok=True)
+    path = os.path.join(run_dir, CONFIG_FILE)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump({"algo": algo, "config": config_to_dict(config)}, f, indent=2, sort_keys=True)
+    os.replace(tmp, path)
+    return path
+
+
+def load_config(run_dir: str, cls: type[T] | None = None) -> tuple[str, T | dict[str, Any]]:
+    """``(algo, config)`` from ``<run_dir>/config.json``; the config as ``cls`` if given, else a dict."""
+    with open(os.path.join(run_dir, CONFIG_FILE)) as f:
+        data = json.load(f)
+    cfg = data["config"]
+    return data["algo"], (config_from_dict(cls, cfg) if cls is not None else cfg)
+
+
+class Checkpointer:
+    """Saves/restores a training-state pytree under ``<run_dir>/checkpoints/<step>``."""
+
+    def __init__(self, run_dir: str, max_to_keep: int | None = 3) -> None:
+        self.directory = os.path.abspath(os.path.join(run_dir, CHECKPOINT_DIR))
+        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+        self._manager = ocp.CheckpointManager(self.directory, options=options)
+
+    def save(self, step: int, state: Any, wait: bool = True) -> None:
+        """Save ``state`` as checkpoint ``step`` (blocks until written when ``wait``)."""
+        self._manager.save(int(step), args=ocp.args.StandardSave(state), force=True)
+        if wait:
+            self._manager.wait_until_finished()
+
+    def latest_step(self) -> int | None:
+        """The newest complete checkpoint's step, or None."""
+        return self._manager.latest_step()
+
+    def restore(self, target: Any, step: int | None = None) -> Any:
+        """Restore checkpoint ``step`` (default: latest) into the structure/dtypes/shardings of ``target``."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        return self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
+
+    def close(self) -> None:
+        """Wait for pending saves and release the manager."""
+        self._manager.wait_until_finished()
+        self._manager.close()
+
+
+def latest_checkpoint(run_dir: str) -> int | None:
+    """Step of the newest complete checkpoint in ``run_dir`` (None if there is none)."""
+    directory = os.path.join(run_dir, CHECKPOINT_DIR)
+    if not os.path.isdir(directory):
+        return None
+    steps = [int(d) for d in os.listdir(directory) if d.isdigit()]
+    return max(steps) if steps else None
+
+
+def restore_checkpoint(run_dir: str, target: Any, step: int | None = None) -> Any:
+    """Restore checkpoint ``step`` (default latest) of ``run_dir`` into the structure of ``target``."""
+    ckpt = Checkpointer(run_dir, max_to_keep=None)
+    try:
+        return ckpt.restore(target, step)
+    finally:
+        ckpt.close()

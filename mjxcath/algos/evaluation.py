@@ -1,0 +1,85 @@
+"""Deterministic-policy evaluation: ``num_episodes`` episodes in parallel, one per env, until each ends.
+
+Reported (``eval/`` prefix): ``episode_reward`` (+ ``_std``), ``episode_length`` in steps (+ ``_std``),
+``episode_seconds`` = length * env.dt (+ ``_std``), ``success_rate`` (fraction of episodes whose ``success``
+metric reached > 0.5 at any step, when the env has one), and for every metric k in ``state.metrics``:
+``<k>`` (mean over episodes of the per-episode mean), ``<k>_std``, ``<k>_max`` (mean over episodes of the
+per-episode maximum) and ``<k>_max_std``; e.g. ``eval/wall_force`` and ``eval/max_contact_force_max``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from mjxcath.algos.acting import batched_reset, batched_step
+from mjxcath.envs.base import Env
+
+PyTree = Any
+#: ``policy_apply(params, obs (E, ...)) -> actions (E, A)`` in [-1, 1], deterministic.
+PolicyApply = Callable[[PyTree, PyTree], jax.Array]
+
+
+def make_evaluator(
+    env: Env, policy_apply: PolicyApply, num_episodes: int, max_steps: int
+) -> Callable[[PyTree, jax.Array], dict[str, jax.Array]]:
+    """A jitted ``evaluate(params, rng) -> metrics`` running ``num_episodes`` parallel episodes for at most
+    ``max_steps`` steps each (an episode still running then counts with its length so far)."""
+
+    def evaluate(params: PyTree, rng: jax.Array) -> dict[str, jax.Array]:
+        state = batched_reset(env, rng, num_episodes)
+        e = num_episodes
+        keys = sorted(state.metrics)
+        z = jnp.zeros((e,), jnp.float32)
+        acc0 = {
+            "active": jnp.ones((e,), jnp.float32),
+            "reward": z,
+            "length": z,
+            "sum": {k: z for k in keys},
+            "max": {k: jnp.full((e,), -jnp.inf) for k in keys},
+        }
+
+        def cond(carry: tuple[Any, Any, jax.Array]) -> jax.Array:
+            _, acc, t = carry
+            return jnp.logical_and(t < max_steps, acc["active"].sum() > 0)
+
+        def body(carry: tuple[Any, Any, jax.Array]) -> tuple[Any, Any, jax.Array]:
+            s, acc, t = carry
+            nxt = batched_step(env, s, policy_apply(params, s.obs))
+            a = acc["active"]
+            acc = {
+                "active": a * (1.0 - nxt.done),
+                "reward": acc["reward"] + a * nxt.reward,
+                "length": acc["length"] + a,
+                "sum": {k: acc["sum"][k] + a * nxt.metrics[k] for k in keys},
+                "max": {
+                    k: jnp.where(a > 0, jnp.maximum(acc["max"][k], nxt.metrics[k]), acc["max"][k])
+                    for k in keys
+                },
+            }
+            return nxt, acc, t + 1
+
+        _, acc, _ = jax.lax.while_loop(cond, body, (state, acc0, jnp.int32(0)))
+        length = jnp.maximum(acc["length"], 1.0)
+        out = {
+            "eval/episode_reward": acc["reward"].mean(),
+            "eval/episode_reward_std": acc["reward"].std(),
+            "eval/episode_length": acc["length"].mean(),
+            "eval/episode_length_std": acc["length"].std(),
+            "eval/episode_seconds": acc["length"].mean() * env.dt,
+            "eval/episode_seconds_std": acc["length"].std() * env.dt,
+        }
+        for k in keys:
+            mean_k = acc["sum"][k] / length
+            out[f"eval/{k}"] = mean_k.mean()
+            out[f"eval/{k}_std"] = mean_k.std()
+            out[f"eval/{k}_max"] = acc["max"][k].mean()
+            out[f"eval/{k}_max_std"] = acc["max"][k].std()
+        if "success" in acc["max"]:
+            out["eval/success_rate"] = (acc["max"]["success"] > 0.5).astype(jnp.float32).mean()
+        return out
+
+    return jax.jit(evaluate)

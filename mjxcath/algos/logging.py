@@ -1,0 +1,157 @@
+"""Progress callbacks ``progress_fn(step, metrics)`` for the learners.
+
+``step`` is the number of environment steps so far (summed over parallel envs); ``metrics`` maps names with
+``train/*`` or ``eval/*`` prefixes to floats. Callbacks:
+  * ``ProgressBar``: a tqdm bar over env steps with env-steps/s, ETA and a few chosen metrics;
+  * ``CSVLogger``: one row per call in ``<run_dir>/progress.csv`` (columns grow as new keys appear);
+  * ``TensorBoardLogger``: scalars in ``<run_dir>/tb`` via tensorboardX;
+  * ``make_progress_fn``: all of them combined.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+ProgressFn = Callable[[int, Mapping[str, Any]], None]
+
+
+def to_floats(metrics: Mapping[str, Any]) -> dict[str, float]:
+    """Metrics as plain Python floats (device arrays are fetched; non-scalars dropped)."""
+    out = {}
+    for k, v in metrics.items():
+        a = np.asarray(v)
+        if a.size == 1:
+            out[k] = float(a.reshape(()))
+    return out
+
+
+class ProgressBar:
+    """tqdm progress bar over env steps; shows env-steps/s, ETA and ``show`` metrics in the postfix."""
+
+    def __init__(
+        self,
+        total_steps: int,
+        initial_step: int = 0,
+        show: Sequence[str] = ("train/episode_reward", "eval/episode_reward", "eval/success_rate"),
+        disable: bool = False,
+    ) -> None:
+        from tqdm.auto import tqdm
+
+        self._bar = tqdm(
+            total=total_steps, initial=initial_step, unit="step", unit_scale=True, disable=disable
+        )
+        self._last = initial_step
+        self._show = tuple(show)
+        self._post: dict[str, str] = {}
+
+    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        vals = to_floats(metrics)
+        for k in self._show:
+            if k in vals:
+                self._post[k.split("/", 1)[-1] if k.startswith("train/") else k] = f"{vals[k]:.3g}"
+        if self._post:
+            self._bar.set_postfix(self._post, refresh=False)
+        self._bar.update(max(0, step - self._last))
+        self._last = step
+
+    def close(self) -> None:
+        """Close the bar."""
+        self._bar.close()
+
+
+class CSVLogger:
+    """Appends one row per call to ``<run_dir>/progress.csv``; rewrites the header when new keys appear."""
+
+    def __init__(self, run_dir: str, filename: str = "progress.csv") -> None:
+        os.makedirs(run_dir, exist_ok=True)
+        self.path = os.path.join(run_dir, filename)
+        self._rows: list[dict[str, float]] = []
+        self._keys: list[str] = ["step", "time"]
+        if os.path.exists(self.path):
+            with open(self.path, newline="") as f:
+                reader = csv.DictReader(f)
+                self._keys = list(reader.fieldnames or self._keys)
+                self._rows = [{k: float(v) for k, v in r.items() if v not in ("", None)} for r in reader]
+        self._t0 = time.time()
+
+    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        row = {"step": float(step), "time": time.time() - self._t0, **to_floats(metrics)}
+        new = [k for k in row if k not in self._keys]
+        self._rows.append(row)
+        if new:
+            self._keys += new
+            self._rewrite()
+        else:
+            with open(self.path, "a", newline="") as f:
+                csv.DictWriter(f, self._keys).writerow(row)
+
+    def _rewrite(self) -> None:
+        tmp = self.path + ".tmp"
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, self._keys)
+            w.writeheader()
+            w.writerows(self._rows)
+        os.replace(tmp, self.path)
+
+    def close(self) -> None:
+        """Nothing to flush (rows are written immediately)."""
+
+
+class TensorBoardLogger:
+    """Scalars to ``<run_dir>/tb`` with tensorboardX (x axis = env steps)."""
+
+    def __init__(self, run_dir: str) -> None:
+        from tensorboardX import SummaryWriter
+
+        self._writer = SummaryWriter(os.path.join(run_dir, "tb"))
+
+    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        for k, v in to_floats(metrics).items():
+            self._writer.add_scalar(k, v, step)
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Close the event file."""
+        self._writer.close()
+
+
+class MultiProgress:
+    """Calls several progress callbacks in order; ``close`` closes those that have it."""
+
+    def __init__(self, fns: Sequence[ProgressFn]) -> None:
+        self.fns = list(fns)
+
+    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        for fn in self.fns:
+            fn(step, metrics)
+
+    def close(self) -> None:
+        """Close all callbacks."""
+        for fn in self.fns:
+            close = getattr(fn, "close", None)
+            if close is not None:
+                close()
+
+
+def make_progress_fn(
+    run_dir: str | None,
+    total_steps: int,
+    initial_step: int = 0,
+    progress_bar: bool = True,
+    tensorboard: bool = True,
+    csv_log: bool = True,
+) -> MultiProgress:
+    """tqdm bar + CSV + TensorBoard logging into ``run_dir`` (file loggers skipped when run_dir is None)."""
+    fns: list[ProgressFn] = [ProgressBar(total_steps, initial_step, disable=not progress_bar)]
+    if run_dir is not None:
+        if csv_log:
+            fns.append(CSVLogger(run_dir))
+        if tensorboard:
+            fns.append(TensorBoardLogger(run_dir))
+    return MultiProgress(fns)

@@ -1,0 +1,196 @@
+"""Networks shared by the learners: NatureCNN, MLP, an observation encoder that dispatches on the obs type,
+a deterministic/Gaussian-head policy network and a Q network.
+
+Observation dispatch (per pytree leaf, decided by dtype):
+  * ``uint8`` leaf of shape ``(..., H, W, C)``: an image -> ``/255`` -> NatureCNN -> ``cnn_dense`` features.
+  * float leaf of shape ``(..., D)``: a state vector -> MLP ``state_hidden`` (identity when empty).
+  * dict: every key is encoded as above (sorted key order) and the features are concatenated.
+
+Any number of leading batch dimensions is accepted. Parameter names are fixed (``encoder/cnn_<key>/conv_<i>``,
+``encoder/cnn_<key>/dense``, ``encoder/mlp_<key>/dense_<i>``, ``torso/dense_<i>``, ``head``) so that
+``mjxcath.numpy_policy.NumpyPolicy`` can recompute a ``PolicyNetwork`` with numpy only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+Obs = jax.Array | dict[str, jax.Array]
+
+#: Key used for a non-dict observation inside the encoder (param names ``cnn_obs`` / ``mlp_obs``).
+SINGLE_KEY = "obs"
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "relu": nn.relu,
+    "tanh": jnp.tanh,
+    "elu": nn.elu,
+    "silu": nn.silu,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Architecture of one network (policy or critic); saved in checkpoints and in ``policy.npz``."""
+
+    cnn_channels: tuple[int, ...] = (32, 64, 64)
+    """Output channels of the conv layers (NatureCNN: 32, 64, 64)."""
+    cnn_kernels: tuple[int, ...] = (8, 4, 3)
+    """Square kernel size of each conv layer."""
+    cnn_strides: tuple[int, ...] = (4, 2, 1)
+    """Stride of each conv layer (padding is VALID)."""
+    cnn_dense: int = 512
+    """Width of the dense layer (followed by ReLU) after the flattened conv features."""
+    state_hidden: tuple[int, ...] = ()
+    """Hidden sizes of the MLP applied to each state-vector leaf before concatenation; () = identity."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden sizes of the torso MLP after the encoder (for a Q network: after concatenating the action)."""
+    activation: str = "relu"
+    """Activation of the MLP layers: relu | tanh | elu | silu (the CNN always uses ReLU)."""
+    head_init_scale: float = 0.01
+    """Variance-scaling factor of the output layer's initialiser (small = near-zero initial outputs)."""
+
+    def __post_init__(self) -> None:
+        if not len(self.cnn_channels) == len(self.cnn_kernels) == len(self.cnn_strides):
+            raise ValueError("cnn_channels, cnn_kernels and cnn_strides must have the same length")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+
+
+def obs_leaves(obs: Obs) -> dict[str, jax.Array]:
+    """The observation as a ``{key: array}`` dict (a single array becomes ``{"obs": array}``)."""
+    if isinstance(obs, dict):
+        return {k: obs[k] for k in sorted(obs)}
+    return {SINGLE_KEY: obs}
+
+
+def is_image(x: Any) -> bool:
+    """Whether an observation leaf is an image (dtype uint8)."""
+    return jnp.dtype(x.dtype) == jnp.uint8
+
+
+class MLP(nn.Module):
+    """Dense layers ``dense_<i>``, each followed by the activation. ``(..., D) -> (..., sizes[-1])``."""
+
+    sizes: Sequence[int]
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        act = ACTIVATIONS[self.activation]
+        for i, size in enumerate(self.sizes):
+            x = act(nn.Dense(size, name=f"dense_{i}")(x))
+        return x
+
+
+class NatureCNN(nn.Module):
+    """Conv stack + ReLU, flatten (HWC order), dense + ReLU. ``uint8 (B, H, W, C) -> float32 (B, dense)``."""
+
+    channels: Sequence[int] = (32, 64, 64)
+    kernels: Sequence[int] = (8, 4, 3)
+    strides: Sequence[int] = (4, 2, 1)
+    dense: int = 512
+
+    @nn.compact
+    def __call__(self, image: jax.Array) -> jax.Array:
+        x = image.astype(jnp.float32) / 255.0
+        for i, (c, k, s) in enumerate(zip(self.channels, self.kernels, self.strides, strict=True)):
+            x = nn.relu(nn.Conv(c, (k, k), strides=(s, s), padding="VALID", name=f"conv_{i}")(x))
+        x = x.reshape((x.shape[0], -1))
+        return nn.relu(nn.Dense(self.dense, name="dense")(x))
+
+
+class ObsEncoder(nn.Module):
+    """Encodes an observation pytree to a feature vector. ``obs (..., *leaf_shape) -> (..., F)``."""
+
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs: Obs) -> jax.Array:
+        cfg = self.config
+        feats = []
+        batch_shape: tuple[int, ...] | None = None
+        for key, x in obs_leaves(obs).items():
+            if is_image(x):
+                lead = x.shape[:-3]
+                flat = x.reshape((-1, *x.shape[-3:]))
+                f = NatureCNN(
+                    cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, cfg.cnn_dense, name=f"cnn_{key}"
+                )(flat)
+                f = f.reshape((*lead, f.shape[-1]))
+            else:
+                lead = x.shape[:-1]
+                f = x.astype(jnp.float32)
+                if cfg.state_hidden:
+                    f = MLP(cfg.state_hidden, cfg.activation, name=f"mlp_{key}")(f)
+            if batch_shape is None:
+                batch_shape = lead
+            elif lead != batch_shape:
+                raise ValueError(f"observation leaves have different batch shapes: {batch_shape} vs {lead}")
+            feats.append(f)
+        return jnp.concatenate(feats, axis=-1) if len(feats) > 1 else feats[0]
+
+
+def _head_init(scale: float) -> Callable[..., jax.Array]:
+    return nn.initializers.variance_scaling(scale, "fan_in", "uniform")
+
+
+class PolicyNetwork(nn.Module):
+    """Encoder -> torso MLP -> linear head. ``obs (..., *leaf) -> (..., output_size)``.
+
+    A deterministic policy takes ``tanh(out[..., :action_size])`` (see ``deterministic_action``); a Gaussian
+    policy (PPO) may use ``output_size = 2 * action_size`` with ``out[..., :action_size]`` as the mean.
+    """
+
+    config: NetworkConfig
+    output_size: int
+
+    @nn.compact
+    def __call__(self, obs: Obs) -> jax.Array:
+        x = ObsEncoder(self.config, name="encoder")(obs)
+        x = MLP(self.config.hidden, self.config.activation, name="torso")(x)
+        return nn.Dense(self.output_size, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)
+
+
+class QNetwork(nn.Module):
+    """Encoder, concat action, MLP, linear head. ``obs (..., *leaf), action (..., A) -> Q (...)``."""
+
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs: Obs, action: jax.Array) -> jax.Array:
+        x = ObsEncoder(self.config, name="encoder")(obs)
+        x = jnp.concatenate([x, action.astype(jnp.float32)], axis=-1)
+        x = MLP(self.config.hidden, self.config.activation, name="torso")(x)
+        return nn.Dense(1, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)[..., 0]
+
+
+class ValueNetwork(nn.Module):
+    """Encoder -> MLP -> scalar. ``obs (..., *leaf) -> V (...)`` (for PPO)."""
+
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs: Obs) -> jax.Array:
+        x = ObsEncoder(self.config, name="encoder")(obs)
+        x = MLP(self.config.hidden, self.config.activation, name="torso")(x)
+        return nn.Dense(1, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)[..., 0]
+
+
+def deterministic_action(policy_out: jax.Array, action_size: int) -> jax.Array:
+    """The deterministic action ``tanh(out[..., :action_size])`` in [-1, 1]. ``(..., O) -> (..., A)``."""
+    return jnp.tanh(policy_out[..., :action_size])
+
+
+def dummy_obs(observation_shape: Any, example_obs: Obs | None = None) -> Obs:
+    """A zero observation with one batch axis, for ``init``; dtypes from ``example_obs`` if given."""
+    if example_obs is not None:
+        return jax.tree.map(lambda x: jnp.zeros((1, *x.shape), x.dtype), example_obs)
+    if isinstance(observation_shape, dict):
+        return {k: jnp.zeros((1, *s), jnp.float32) for k, s in observation_shape.items()}
+    return jnp.zeros((1, *observation_shape), jnp.float32)
