@@ -64,6 +64,9 @@ class Phantom:
         that branch's end; used by tests and samplers.
       requires_impl: MJX implementations that can simulate these walls (None: all). Imported mesh hulls need
         ``("warp",)`` because ``impl="jax"`` lacks mesh-capsule margins and compiles one group per mesh.
+      camera_pos: position of the top camera (looking down -z); None: above the centre of the visual mesh, high
+        enough for the whole mesh to fit the field of view.
+      camera_fovy: vertical field of view of the top camera (degrees).
     """
 
     name: str
@@ -76,6 +79,8 @@ class Phantom:
     meshes: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     centerlines: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     requires_impl: tuple[str, ...] | None = None
+    camera_pos: np.ndarray | None = None
+    camera_fovy: float = 45.0
 
     def __post_init__(self) -> None:
         d = np.asarray(self.insertion_dir, dtype=float)

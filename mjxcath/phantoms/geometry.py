@@ -177,3 +177,204 @@ def vessel_tree_walls(
         meshes.append(tube_mesh(pts, rad, n_around))
     walls = capsules_to_geoms(np.concatenate(all_ends), np.concatenate(all_rad))
     return walls, merge_meshes(meshes), resampled
+
+
+# --- additions for branching trees with closed ends and clipped ostia (used by the aortic arch phantoms) ---
+
+
+def cap_end(points: np.ndarray, radii: np.ndarray, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Close the far end of a segment with a hemispherical dome.
+
+    Args:
+      points: (P, 3) centerline.
+      radii: (P,) lumen radii.
+      n: number of dome points appended.
+
+    Returns:
+      ((P + n, 3) points, (P + n,) radii): the centerline extended by the end radius along its last direction,
+      with radii ``r cos(theta)`` falling to 0, so the stave rings converge to a point and close the lumen.
+    """
+    points = np.asarray(points, float)
+    radii = np.asarray(radii, float)
+    t = points[-1] - points[-2]
+    t = t / np.linalg.norm(t)
+    theta = np.linspace(0.0, np.pi / 2, n + 1)[1:]
+    ext = points[-1] + radii[-1] * np.sin(theta)[:, None] * t
+    rad = radii[-1] * np.cos(theta)
+    rad[-1] = 0.0
+    return np.concatenate([points, ext]), np.concatenate([radii, rad])
+
+
+def resample_segment(points: np.ndarray, radii: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a centerline (P, 3) and its radii (P,) at (almost) uniform arc-length ``spacing``."""
+    points = np.asarray(points, float)
+    s_old = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    new = resample_polyline(points, spacing)
+    s_new = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(new, axis=0), axis=1))])
+    return new, np.interp(s_new, s_old, np.asarray(radii, float))
+
+
+def _outside_all(x: np.ndarray, others: list[tuple[np.ndarray, np.ndarray]], pad: float) -> np.ndarray:
+    """(Q,) whether each point lies outside every tube (points, radii + pad) of ``others``."""
+    out = np.ones(len(x), bool)
+    for pts, rad in others:
+        out &= ~inside_lumen(x, pts, rad + pad)
+    return out
+
+
+def clip_staves(
+    ends: np.ndarray,
+    others: list[tuple[np.ndarray, np.ndarray]],
+    pad: float,
+    n_samples: int = 17,
+    n_bisect: int = 12,
+) -> np.ndarray:
+    """Cut capsule staves where they enter other tubes, keeping the pieces outside.
+
+    A stave crossing another segment's tube (radius + ``pad``) is shortened to end on that tube's surface; a
+    stave entirely inside is dropped. With ``pad`` = stave radius the cut ends' caps touch the other lumen's
+    surface, so ostia are open to the full branch radius while the two walls still overlap at the seam.
+
+    Args:
+      ends: (S, 2, 3) stave axis end points.
+      others: tubes (centerline (P, 3), radii (P,)) that cut the staves.
+      pad: added to the radii of ``others``.
+      n_samples: samples per stave used to find the crossings.
+      n_bisect: bisection steps refining each crossing.
+
+    Returns:
+      (S', 2, 3) end points of the kept pieces (pieces of zero length are kept as spheres of tiny length).
+    """
+    if not others or len(ends) == 0:
+        return ends
+    t = np.linspace(0.0, 1.0, n_samples)
+    a, b = ends[:, 0], ends[:, 1]
+    x = a[:, None] + t[None, :, None] * (b - a)[:, None]
+    out = _outside_all(x.reshape(-1, 3), others, pad).reshape(len(ends), n_samples)
+    full = out.all(axis=1)
+    pieces = [ends[full]]
+    for i in np.nonzero(~full & out.any(axis=1))[0]:
+        o = out[i]
+        # runs of outside samples; each run's boundaries are refined towards the true crossing
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], o.astype(int), [0]])))
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            lo_t, hi_t = t[start], t[stop - 1]
+            if start > 0:  # crossing between t[start - 1] (inside) and t[start] (outside)
+                lo_t = _bisect(a[i], b[i], t[start - 1], t[start], others, pad, n_bisect)
+            if stop < n_samples:  # crossing between t[stop - 1] (outside) and t[stop] (inside)
+                hi_t = _bisect(a[i], b[i], t[stop], t[stop - 1], others, pad, n_bisect)
+            p0 = a[i] + lo_t * (b[i] - a[i])
+            p1 = a[i] + hi_t * (b[i] - a[i])
+            pieces.append(np.stack([p0, p1])[None])
+    return np.concatenate(pieces)
+
+
+def _bisect(
+    a: np.ndarray,
+    b: np.ndarray,
+    t_in: float,
+    t_out: float,
+    others: list[tuple[np.ndarray, np.ndarray]],
+    pad: float,
+    n: int,
+) -> float:
+    """Parameter (on segment a-b) of the crossing between an inside parameter and an outside one; returns the
+    outside side of the final bracket."""
+    for _ in range(n):
+        mid = 0.5 * (t_in + t_out)
+        if _outside_all((a + mid * (b - a))[None], others, pad)[0]:
+            t_out = mid
+        else:
+            t_in = mid
+    return t_out
+
+
+def clipped_tree_walls(
+    segments: dict[str, tuple[np.ndarray, np.ndarray, int]],
+    *,
+    stave_radius: float,
+    spacing: float,
+) -> tuple[WallGeoms, tuple[np.ndarray, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Walls and lumen mesh of a tree of tubes, each with its own number of staves per ring.
+
+    Unlike ``vessel_tree_walls`` (which drops whole staves whose centre lies in another lumen), staves are cut
+    where they enter another segment's tube of radius (lumen + stave radius): the ostium is open to the full
+    branch lumen and the two walls overlap along the seam, which leaves no slit at the junction.
+
+    Args:
+      segments: name -> (centerline (P, 3), radii (P,), staves per ring); branches start inside their parent.
+      stave_radius: capsule radius of each stave (m).
+      spacing: centerline resampling step (m).
+
+    Returns:
+      (wall geoms, (visual vertices, faces), resampled segments name -> (points, radii)).
+    """
+    resampled = {name: resample_segment(p, r, spacing) for name, (p, r, _) in segments.items()}
+    all_ends, meshes = [], []
+    for name, (_, _, n_around) in segments.items():
+        pts, rad = resampled[name]
+        ends, _ = stave_wall(pts, rad, n_around, stave_radius)
+        others = [v for k, v in resampled.items() if k != name]
+        all_ends.append(clip_staves(ends, others, stave_radius))
+        meshes.append(tube_mesh(pts, rad, n_around))
+    ends = np.concatenate(all_ends)
+    # capsules need a positive half-length: stretch degenerate pieces to 1 micrometre along any direction
+    short = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1) < 2e-6
+    ends[short, 1] = ends[short, 0] + np.array([0.0, 0.0, 2e-6])
+    walls = capsules_to_geoms(ends, np.full(len(ends), stave_radius))
+    return walls, merge_meshes(meshes), resampled
+
+
+def capsule_ends(walls: WallGeoms) -> np.ndarray:
+    """(N, 2, 3) axis end points of a block of capsule geoms (inverse of ``capsules_to_geoms``)."""
+    if walls.type != "capsule":
+        raise ValueError(f"capsule_ends needs capsule geoms, got {walls.type!r}")
+    w, x, y, z = walls.quat.T
+    # third column of the rotation matrix: the capsule axis (local +z) in world coordinates
+    axis = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+    half = walls.size[:, 1:2] * axis
+    return np.stack([walls.pos - half, walls.pos + half], axis=1)
+
+
+def distance_to_capsules(
+    x: np.ndarray, ends: np.ndarray, radius: np.ndarray | float, chunk: int = 1024
+) -> np.ndarray:
+    """(Q,) distance from each query point (Q, 3) to the nearest capsule surface (negative inside a capsule).
+
+    Args:
+      x: (Q, 3) query points.
+      ends: (S, 2, 3) capsule axis end points.
+      radius: (S,) capsule radii, or one radius for all.
+      chunk: query points per batch (memory: chunk * S * 3 floats).
+    """
+    x = np.asarray(x, float)
+    a, ab = ends[:, 0], ends[:, 1] - ends[:, 0]
+    ab2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    rad = np.broadcast_to(np.asarray(radius, float), (len(ends),))
+    out = np.empty(len(x))
+    for i in range(0, len(x), chunk):
+        q = x[i : i + chunk]
+        d = q[:, None, :] - a[None]
+        t = np.clip(np.einsum("qsk,sk->qs", d, ab) / ab2, 0.0, 1.0)
+        dist = np.linalg.norm(d - t[..., None] * ab[None], axis=2) - rad[None]
+        out[i : i + chunk] = dist.min(axis=1)
+    return out
+
+
+def wall_midsurface_samples(
+    segments: dict[str, tuple[np.ndarray, np.ndarray]], stave_radius: float, step: float
+) -> np.ndarray:
+    """(N, 3) points on the boundary of the union of tubes (lumen radius + stave radius), spaced ~``step``.
+
+    This surface runs through the middle of the stave wall and encloses the lumen (except at open ends). A
+    ball leaving the lumen must cross it, so if every point of it lies within ``r`` of a stave surface, no
+    ball of radius > ``r`` (+ the sampling error, at most ~``step`` / sqrt(2)) can get out between the staves.
+    """
+    out = []
+    for name, (pts, rad) in segments.items():
+        p, r = resample_segment(pts, rad, step)
+        n_around = max(int(np.ceil(2 * np.pi * (r.max() + stave_radius) / step)), 8)
+        x = rings(p, r + stave_radius, n_around).reshape(-1, 3)
+        others = [v for k, v in segments.items() if k != name]
+        out.append(x[_outside_all(x, others, stave_radius)])
+    return np.concatenate(out)

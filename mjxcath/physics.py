@@ -1,0 +1,107 @@
+"""Physics presets (MuJoCo options) and the check of which MJX backend can run them."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+Impl = Literal["jax", "warp"]
+IMPLS: tuple[str, ...] = ("jax", "warp")
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Simulation options of a scene (SI units)."""
+
+    timestep: float = 0.004
+    """Physics step (s)."""
+    substeps: int = 3
+    """Physics steps per control step; the same control is applied on each."""
+    integrator: Literal["euler", "implicitfast", "implicit", "rk4"] = "implicitfast"
+    """MuJoCo integrator."""
+    solver: Literal["newton", "cg"] = "newton"
+    """Constraint solver."""
+    iterations: int = 100
+    """Solver iterations (cap)."""
+    ls_iterations: int = 50
+    """Line-search iterations."""
+    tolerance: float = 1e-8
+    """Solver tolerance."""
+    cone: Literal["pyramidal", "elliptic"] = "pyramidal"
+    """Friction cone (irrelevant for condim 1 but part of CathSim's options)."""
+    jacobian: Literal["sparse", "dense", "auto"] = "sparse"
+    """Constraint Jacobian storage."""
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    """Gravity (m/s^2)."""
+    fluid_density: float = 1055.0
+    """Blood density (kg/m^3) for the ellipsoid fluid model; 0 disables fluid forces."""
+    fluid_viscosity: float = 0.004
+    """Blood viscosity (Pa s)."""
+    wall_margin: float = 0.004
+    """Contact margin of the vessel wall geoms (m): contacts act within this distance of the wall."""
+    condim: int = 1
+    """Contact dimensionality (1: frictionless)."""
+    naconmax_per_env: int = 400
+    """Contact capacity per env for ``impl="warp"`` (MJX sums it over all envs)."""
+    njmax: int = 600
+    """Constraint rows per env for ``impl="warp"``."""
+
+    def __post_init__(self) -> None:
+        if self.timestep <= 0 or self.substeps < 1:
+            raise ValueError(f"PhysicsConfig needs timestep > 0 and substeps >= 1, got {self.timestep}, {self.substeps}")
+
+    @property
+    def control_dt(self) -> float:
+        """Seconds per control step."""
+        return self.timestep * self.substeps
+
+    @property
+    def fluid(self) -> bool:
+        """Whether fluid forces are active."""
+        return self.fluid_density > 0 or self.fluid_viscosity > 0
+
+
+PHYSICS_PRESETS: dict[str, PhysicsConfig] = {
+    # CathSim 2024 (REFERENCE.md section 3)
+    "cathsim": PhysicsConfig(),
+    # same, without the fluid model: the options that MJX impl="jax" can also run
+    "cathsim_nofluid": PhysicsConfig(fluid_density=0.0, fluid_viscosity=0.0),
+}
+
+
+def get_physics(physics: str | PhysicsConfig) -> PhysicsConfig:
+    """A physics preset by name, or the config itself."""
+    if isinstance(physics, PhysicsConfig):
+        return physics
+    if physics not in PHYSICS_PRESETS:
+        raise ValueError(f"unknown physics preset {physics!r}; presets: {sorted(PHYSICS_PRESETS)}")
+    return PHYSICS_PRESETS[physics]
+
+
+class UnsupportedOptionError(ValueError):
+    """A scene option that the chosen MJX implementation cannot simulate."""
+
+
+def check_backend(physics: PhysicsConfig, impl: str, *, has_mesh_walls: bool, requires_impl=None) -> None:
+    """Raise ``UnsupportedOptionError`` naming the option and the backend that can run it."""
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
+    if requires_impl is not None and impl not in requires_impl:
+        raise UnsupportedOptionError(
+            f"this phantom needs impl={requires_impl[0]!r} (its walls are mesh hulls); impl={impl!r} cannot run it"
+        )
+    if impl == "jax":
+        if physics.fluid:
+            raise UnsupportedOptionError(
+                f"fluid forces (fluid_density={physics.fluid_density}, fluid_viscosity={physics.fluid_viscosity}) "
+                "with the ellipsoid fluid model are not implemented in MJX impl='jax' (it has only the inertia-box "
+                f"model, and not with integrator={physics.integrator!r}); use impl='warp', or the "
+                "'cathsim_nofluid' preset"
+            )
+        if has_mesh_walls and physics.wall_margin > 0:
+            raise UnsupportedOptionError(
+                f"wall_margin={physics.wall_margin} on mesh walls (mesh-capsule margin) is not implemented in MJX "
+                "impl='jax'; use impl='warp'"
+            )
+        if physics.solver not in ("newton", "cg"):
+            raise UnsupportedOptionError(f"solver={physics.solver!r} is not available in impl='jax'")
