@@ -1,8 +1,8 @@
 """DDPG (deterministic tanh actor, Q critic, Polyak target networks) for thousands of parallel envs.
 
 One training iteration (``train_iteration``) is a pure function of the ``TrainState`` pytree:
-  1. every env takes ``unroll_length`` steps with the actor + exploration noise (Gaussian or Ornstein-Uhlenbeck,
-     independent per env; uniform random actions during the first ``warmup_steps`` env steps);
+  1. every env takes ``unroll_length`` steps with the actor + exploration noise (Gaussian or
+     Ornstein-Uhlenbeck, independent per env; uniform random actions for the first ``warmup_steps`` steps);
   2. the transitions are written to a device ring buffer (``replay``), as render states when
      ``replay_compact_pixels`` and the env has ``render_from_state``;
   3. ``updates_per_iteration`` gradient steps on sampled (optionally n-step) batches: critic, then actor,
@@ -163,7 +163,7 @@ class Networks:
     shared_encoder: bool
 
     def actor_full_params(self, actor_params: PyTree, critic_params: PyTree) -> PyTree:
-        """PolicyNetwork params; with a shared encoder, the critic's (gradient-stopped) encoder is inserted."""
+        """PolicyNetwork params; a shared encoder is taken from the critic (gradient stopped)."""
         if not self.shared_encoder:
             return actor_params
         enc = jax.lax.stop_gradient(critic_params["params"]["encoder"])
@@ -263,7 +263,7 @@ def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Learner:
-    """Everything static for one (env, config): networks, optimisers, obs codec; builds the jitted functions."""
+    """The static parts for one (env, config): networks, optimisers, obs codec; pure training functions."""
 
     env: Env
     config: DDPGConfig
@@ -293,7 +293,7 @@ class Learner:
             noise_scale=scale.astype(np.float32),
         )
 
-    # -- init -------------------------------------------------------------------------------------------------
+    # init
     def init(self, rng: jax.Array) -> TrainState:
         """Fresh training state: reset envs, init networks/targets/optimisers, empty replay."""
         cfg = self.config
@@ -327,7 +327,7 @@ class Learner:
         zeros = jnp.zeros((self.config.num_envs, self.nets.action_size), jnp.float32)
         return acting.make_transition(self.codec, env_state, zeros, env_state)
 
-    # -- acting -----------------------------------------------------------------------------------------------
+    # acting
     def explore_action(
         self, ts: TrainState, env_state: State, noise: jax.Array, key: jax.Array
     ) -> tuple[jax.Array, jax.Array]:
@@ -360,7 +360,7 @@ class Learner:
         (env_state, noise, stats), traj = jax.lax.scan(body, (ts.env_state, ts.noise, ts.stats), keys)
         return ts.replace(env_state=env_state, noise=noise, stats=stats), traj
 
-    # -- learning ---------------------------------------------------------------------------------------------
+    # learning
     def update(self, ts: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """One gradient step on the critic, then the actor, then the targets."""
         cfg, nets = self.config, self.nets
@@ -461,7 +461,8 @@ def train(
       env: training env.
       config: hyper-parameters.
       run_dir: where ``config.json``, ``checkpoints/`` and ``policy.npz`` go (None = nothing written).
-      progress_fn: ``progress_fn(env_steps, metrics)`` called after every chunk (``train/*``) and eval (``eval/*``).
+      progress_fn: ``progress_fn(env_steps, metrics)`` called with ``train/*`` and
+        ``eval/*`` metrics.
       eval_env: env for deterministic evaluation (default ``env``).
       resume: continue from the newest checkpoint in ``run_dir`` if there is one.
     Returns:
@@ -476,6 +477,8 @@ def train(
         ckpt = Checkpointer(run_dir, max_to_keep=cfg.checkpoints_to_keep)
         if resume and ckpt.latest_step() is not None:
             ts = ckpt.restore(ts)
+    # distinct buffers for every leaf (init shares arrays between params and targets), so donation works
+    ts = jax.tree.map(lambda x: jnp.array(x, copy=True), ts)
     evaluator = make_evaluator(eval_env or env, learner.policy_apply, cfg.eval_episodes, cfg.eval_max_steps)
     chunk_fn = jax.jit(learner.train_chunk, static_argnums=1, donate_argnums=0)
 
@@ -521,7 +524,7 @@ def train(
 
 
 def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[NetworkConfig, PyTree, int]:
-    """``(network_config, policy_params, output_size)`` of checkpoint ``step`` (default newest) in ``run_dir``."""
+    """``(network_config, policy_params, output_size)`` of checkpoint ``step`` (default newest)."""
     _, cfg = load_config(run_dir, DDPGConfig)
     assert isinstance(cfg, DDPGConfig)
     learner = Learner.create(env, cfg)
