@@ -1,0 +1,377 @@
+"""PPO: GAE against a plain Python loop, learning on probe envs, determinism, exact resume, policy export."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.training.acme import running_statistics
+
+from mjxcath.algos import checkpoint, ppo
+from mjxcath.algos.networks import NetworkConfig
+from mjxcath.envs.base import Env, State
+from mjxcath.numpy_policy import NumpyPolicy
+
+# -------------------------------------------------------------------------------------------------------
+# Tiny probe envs (known answers)
+
+
+class BanditProbe(Env):
+    """One-step contextual bandit: obs ``x ~ U[-1, 1]^2``, reward ``1 - (a - x_0 / 2)^2``; always terminates.
+
+    The optimal deterministic policy gets reward 1; a random policy about 0.58.
+    """
+
+    def _obs(self, rng: jax.Array) -> jax.Array:
+        return jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, k = jax.random.split(rng)
+        obs = self._obs(k)
+        zero = jnp.zeros(())
+        info = {"rng": rng, "steps": zero, "truncation": zero, "terminated": zero, "final_obs": obs}
+        return State(None, obs, zero, zero, {"success": zero}, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        rng, k = jax.random.split(state.info["rng"])
+        err = action[0] - 0.5 * state.obs[0]
+        reward = 1.0 - jnp.square(err)
+        one = jnp.ones(())
+        info = {"rng": rng, "steps": jnp.zeros(()), "truncation": jnp.zeros(()), "terminated": one}
+        info["final_obs"] = state.obs
+        success = (jnp.abs(err) < 0.1).astype(jnp.float32)
+        return State(None, self._obs(k), reward, one, {"success": success}, info)
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def observation_shape(self) -> tuple[int, ...]:
+        return (2,)
+
+    @property
+    def dt(self) -> float:
+        return 0.01
+
+
+class PointProbe(Env):
+    """1-D point mass ``x' = x + 0.2 a``, reward ``-|x|``, time-out after ``horizon`` steps (truncation).
+
+    ``image=True`` gives a uint8 ``(8, 8, 1)`` image of the position plus ``[x, 0]`` as ``state`` (dict obs);
+    ``pixels_only=True`` the image alone.
+    """
+
+    def __init__(self, horizon: int = 8, image: bool = False, pixels_only: bool = False) -> None:
+        self.horizon = horizon
+        self.image = image or pixels_only
+        self.pixels_only = pixels_only
+
+    def _obs(self, x: jax.Array) -> Any:
+        vec = jnp.stack([x, jnp.zeros(())])
+        if not self.image:
+            return vec
+        col = jnp.clip(jnp.round((x + 1.0) * 3.5), 0, 7).astype(jnp.int32)
+        img = (jnp.arange(8)[None, :] == col).astype(jnp.uint8) * jnp.ones((8, 1), jnp.uint8) * 255
+        if self.pixels_only:
+            return img[..., None]
+        return {"pixels": img[..., None], "state": vec}
+
+    def _start(self, rng: jax.Array) -> jax.Array:
+        return jax.random.uniform(rng, (), minval=-1.0, maxval=1.0)
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, k = jax.random.split(rng)
+        x = self._start(k)
+        zero = jnp.zeros(())
+        info = {"rng": rng, "steps": zero, "truncation": zero, "terminated": zero, "x": x}
+        info["final_obs"] = self._obs(x)
+        return State(None, self._obs(x), zero, zero, {"abs_x": jnp.abs(x)}, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        rng, k = jax.random.split(state.info["rng"])
+        x = jnp.clip(state.info["x"] + 0.2 * action[0], -2.0, 2.0)
+        steps = state.info["steps"] + 1.0
+        trunc = (steps >= self.horizon).astype(jnp.float32)
+        x0 = self._start(k)
+        new_x = jnp.where(trunc > 0, x0, x)
+        final_obs = self._obs(x)
+        info = {
+            "rng": rng,
+            "steps": jnp.where(trunc > 0, 0.0, steps),
+            "truncation": trunc,
+            "terminated": jnp.zeros(()),
+            "x": new_x,
+            "final_obs": final_obs,
+        }
+        return State(None, self._obs(new_x), -jnp.abs(x), trunc, {"abs_x": jnp.abs(x)}, info)
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def observation_shape(self) -> Any:
+        if self.pixels_only:
+            return (8, 8, 1)
+        if self.image:
+            return {"pixels": (8, 8, 1), "state": (2,)}
+        return (2,)
+
+    @property
+    def dt(self) -> float:
+        return 0.01
+
+
+# -------------------------------------------------------------------------------------------------------
+# GAE
+
+
+def gae_python(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    next_values: np.ndarray,
+    termination: np.ndarray,
+    done: np.ndarray,
+    discount: float,
+    lam: float,
+) -> np.ndarray:
+    """Reference GAE, one env at a time, written from the definition with explicit episode boundaries."""
+    T, B = rewards.shape
+    adv = np.zeros((T, B))
+    for b in range(B):
+        for t in range(T):
+            # sum over the rest of this episode inside the unroll
+            total, weight = 0.0, 1.0
+            for u in range(t, T):
+                boot = 0.0 if termination[u, b] else discount * next_values[u, b]
+                total += weight * (rewards[u, b] + boot - values[u, b])
+                if done[u, b]:
+                    break
+                weight *= discount * lam
+            adv[t, b] = total
+    return adv
+
+
+def test_gae_matches_python_loop_with_truncation_and_termination() -> None:
+    rng = np.random.default_rng(0)
+    T, B = 12, 5
+    rewards = rng.normal(size=(T, B))
+    values = rng.normal(size=(T, B))
+    next_values = rng.normal(size=(T, B))
+    done = (rng.uniform(size=(T, B)) < 0.25).astype(np.float64)
+    # about half of the ended episodes are time-outs (bootstrap), half terminations (no bootstrap)
+    termination = done * (rng.uniform(size=(T, B)) < 0.5)
+    done[3, 0], termination[3, 0] = 1.0, 0.0  # surely one truncation
+    done[5, 1], termination[5, 1] = 1.0, 1.0  # and one termination
+    for discount, lam in [(0.99, 0.95), (0.9, 1.0), (0.8, 0.0)]:
+        adv, ret = ppo.compute_gae(
+            *(jnp.asarray(a, jnp.float32) for a in (rewards, values, next_values, termination, done)),
+            discount=discount,
+            lambda_=lam,
+        )
+        want = gae_python(rewards, values, next_values, termination, done, discount, lam)
+        np.testing.assert_allclose(np.asarray(adv), want, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(ret), want + values, rtol=1e-5, atol=1e-5)
+    # truncation bootstraps on next_values, termination does not
+    adv, _ = ppo.compute_gae(
+        *(jnp.asarray(a, jnp.float32) for a in (rewards, values, next_values, termination, done)),
+        discount=0.9,
+        lambda_=0.0,
+    )
+    assert np.isclose(adv[3, 0], rewards[3, 0] + 0.9 * next_values[3, 0] - values[3, 0], atol=1e-5)
+    assert np.isclose(adv[5, 1], rewards[5, 1] - values[5, 1], atol=1e-5)
+
+
+SMALL = ppo.PPOConfig(
+    num_timesteps=16 * 4 * 6,
+    num_envs=16,
+    unroll_length=4,
+    num_minibatches=2,
+    num_epochs=2,
+    policy_network=NetworkConfig(hidden=(32,)),
+    value_network=NetworkConfig(hidden=(32,)),
+    eval_every_steps=16 * 4 * 2,
+    num_eval_envs=4,
+    eval_max_steps=20,
+    checkpoint_every_steps=16 * 4 * 3,
+)
+
+
+def test_rollout_bootstraps_on_final_obs_value() -> None:
+    """The value target of a time-out step is V(final_obs), not V(first obs of the next episode)."""
+    env = PointProbe(horizon=3)
+    config = dataclasses.replace(SMALL, num_envs=4, unroll_length=7, num_minibatches=1)
+    nets = ppo.make_networks(env.observation_shape, env.action_size, config)
+    ts = ppo.init_train_state(env, nets, config, ppo.make_optimizer(config))
+    _, data = jax.jit(lambda ts, k: ppo.rollout(ts, k, env, nets, config))(ts, jax.random.PRNGKey(1))
+    value_fn = jax.jit(lambda o: nets.value_network.apply(ts.normalizer, ts.params.value, o))
+    assert float(data.done.sum()) == 2 * 4  # time-outs after steps 3 and 6
+    assert float(data.termination.sum()) == 0.0
+    np.testing.assert_allclose(data.value[1:], value_fn(data.obs[1:]), atol=1e-6)
+    not_done = data.done[:-1] == 0
+    np.testing.assert_allclose(data.next_value[:-1][not_done], data.value[1:][not_done], atol=1e-6)
+    # at a time-out the next obs is a fresh episode; the target uses the ended episode's last obs
+    d = np.asarray(data.done[:-1]) > 0
+    assert np.abs(np.asarray(data.next_value[:-1])[d] - np.asarray(data.value[1:])[d]).max() > 1e-6
+
+
+# -------------------------------------------------------------------------------------------------------
+# Learning, determinism, resume
+
+
+BANDIT = ppo.PPOConfig(
+    num_timesteps=64 * 8 * 30,
+    num_envs=64,
+    unroll_length=8,
+    num_minibatches=4,
+    num_epochs=4,
+    learning_rate=3e-3,
+    entropy_cost=1e-4,
+    eval_every_steps=0,
+    checkpoint_every_steps=0,
+)
+
+
+def test_ppo_solves_bandit_probe() -> None:
+    env = BanditProbe()
+    t0 = time.time()
+    params, metrics = ppo.train(env, BANDIT)
+    assert time.time() - t0 < 120
+    nets = ppo.make_networks(env.observation_shape, env.action_size, BANDIT)
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (256, 2), minval=-1.0, maxval=1.0)
+    act = ppo.deterministic_action(nets, params.normalizer, params.policy, obs)
+    err = np.asarray(act[:, 0] - 0.5 * obs[:, 0])
+    assert np.sqrt(np.mean(err**2)) < 0.1, np.sqrt(np.mean(err**2))
+    assert metrics["train/episode_reward"] > 0.9
+
+
+def _leaves_equal(a: Any, b: Any) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
+    """Same seed -> same params; a run stopped at a checkpoint and resumed ends with the uninterrupted run's
+    params; progress_fn gets every iteration's train/* keys and eval/* keys at the eval steps."""
+    env = PointProbe(horizon=5)
+    calls: list[tuple[int, dict[str, float]]] = []
+    full, m_full = ppo.train(
+        env, SMALL, run_dir=str(tmp_path / "full"), progress_fn=lambda s, m: calls.append((s, m))
+    )
+    again, m_again = ppo.train(env, SMALL)
+    assert _leaves_equal(full, again)
+    assert m_full == pytest.approx(m_again, nan_ok=True)
+
+    half = dataclasses.replace(SMALL, num_timesteps=SMALL.checkpoint_every_steps)
+    run = str(tmp_path / "resumed")
+    ppo.train(env, half, run_dir=run)
+    assert checkpoint.latest_checkpoint(run) == SMALL.checkpoint_every_steps
+    steps: list[int] = []
+    resumed, _ = ppo.train(env, SMALL, run_dir=run, resume=True, progress_fn=lambda s, m: steps.append(s))
+    assert steps[0] == SMALL.checkpoint_every_steps + SMALL.batch_size  # it did not start over
+    assert _leaves_equal(full, resumed)
+    assert checkpoint.load_config(run, ppo.PPOConfig) == ("ppo", SMALL)
+    assert os.path.exists(os.path.join(run, "policy.npz"))
+
+    assert [s for s, _ in calls] == [SMALL.batch_size * (i + 1) for i in range(SMALL.num_iterations)]
+    for k in (
+        "train/episode_reward",
+        "train/episode_length",
+        "train/policy_loss",
+        "train/v_loss",
+        "train/abs_x",
+    ):
+        assert k in calls[-1][1], k
+    assert [s for s, m in calls if "eval/episode_reward" in m] == [128, 256, 384]
+    assert calls[-1][1]["eval/episode_length"] == 5.0
+    lengths = [m["train/episode_length"] for _, m in calls if m["train/episodes"] > 0]
+    assert len(lengths) >= 4 and all(v == 5.0 for v in lengths)
+    # a different seed gives different initial parameters
+    nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
+    opt = ppo.make_optimizer(SMALL)
+    ts0 = ppo.init_train_state(env, nets, SMALL, opt)
+    ts1 = ppo.init_train_state(env, nets, dataclasses.replace(SMALL, seed=1), opt)
+    assert not _leaves_equal(ts0.params, ts1.params)
+
+
+def _scale_head(policy_params: Any, factor: float) -> Any:
+    """Policy params with the output layer scaled (it is initialised near zero)."""
+    inner = dict(policy_params["params"])
+    inner["head"] = jax.tree.map(lambda x: x * factor, inner["head"])
+    return {"params": inner}
+
+
+def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
+    """policy.npz with the running normaliser folded into the first layer gives the JAX action within 1e-5."""
+    env = PointProbe(horizon=5)
+    nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
+    ts = ppo.init_train_state(env, nets, SMALL, ppo.make_optimizer(SMALL))
+    batch = jax.random.normal(jax.random.PRNGKey(2), (500, 2)) * jnp.array([2.0, 0.5]) + jnp.array(
+        [1.0, -3.0]
+    )
+    params = ppo.PPOPolicyParams(running_statistics.update(ts.normalizer, batch), ts.params.policy, None)
+    # make the policy output non-trivial (the head is initialised near zero)
+    params = params._replace(policy=_scale_head(params.policy, 30.0))
+    path = ppo.export_ppo_policy(
+        str(tmp_path), SMALL, params, env.action_size, env.reset(jax.random.PRNGKey(0)).obs
+    )
+    obs = jax.random.normal(jax.random.PRNGKey(4), (64, 2)) * 3.0
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
+    got = NumpyPolicy(path)(np.asarray(obs))
+    assert np.abs(want).max() > 0.1 and np.std(want) > 0.05
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None:
+    """Same through train() on {"pixels", "state"} observations (CNN encoder; state features after pixels)."""
+    env = PointProbe(horizon=5, image=True)
+    tiny_cnn = NetworkConfig(
+        cnn_channels=(4, 4), cnn_kernels=(3, 3), cnn_strides=(2, 1), cnn_dense=16, hidden=(32,)
+    )
+    config = dataclasses.replace(
+        SMALL,
+        num_timesteps=SMALL.batch_size * 2,
+        eval_every_steps=0,
+        policy_network=tiny_cnn,
+        value_network=tiny_cnn,
+    )
+    params, _ = ppo.train(env, config, run_dir=str(tmp_path))
+    assert float(np.abs(np.asarray(params.normalizer.mean)).sum()) > 0  # the normaliser was updated
+    example = env.reset(jax.random.PRNGKey(0)).obs
+    nets = ppo.make_networks(env.observation_shape, env.action_size, config, example)
+    obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 32)).obs
+    # away from the normaliser's mean (not in state[1], always 0 in training: its std is the 1e-6 floor)
+    obs = {"pixels": obs["pixels"], "state": obs["state"] * 1.5 + jnp.array([0.5, 0.0])}
+    policy = _scale_head(params.policy, 3.0)
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, policy, obs))
+    got = NumpyPolicy(
+        ppo.export_ppo_policy(str(tmp_path), config, params._replace(policy=policy), 1, example)
+    )
+    got = got(jax.tree.map(np.asarray, obs))
+    assert got.shape == (32, 1) and np.std(want) > 1e-3, want
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_ppo_from_image_observations_learns_point_probe() -> None:
+    """Pixels only, through the CNN encoder: PPO drives the point to 0 (random policy: about -0.55 a step)."""
+    env = PointProbe(horizon=8, pixels_only=True)
+    config = ppo.PPOConfig(
+        num_timesteps=64 * 16 * 25,
+        num_envs=64,
+        unroll_length=16,
+        num_minibatches=4,
+        learning_rate=1e-3,
+        discounting=0.9,
+        policy_network=NetworkConfig(cnn_channels=(8,), cnn_kernels=(3,), cnn_strides=(1,), cnn_dense=32),
+        value_network=NetworkConfig(cnn_channels=(8,), cnn_kernels=(3,), cnn_strides=(1,), cnn_dense=32),
+        eval_every_steps=0,
+        checkpoint_every_steps=0,
+    )
+    _, metrics = ppo.train(env, config)
+    assert metrics["train/episode_reward"] / 8 > -0.3, metrics["train/episode_reward"]
