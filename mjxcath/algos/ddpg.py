@@ -417,15 +417,24 @@ class Learner:
         start = jnp.logical_and(ts.env_steps >= cfg.learning_starts, ts.buffer.size >= cfg.n_step)
         return jax.lax.cond(start, learn, skip, ts)
 
-    def train_chunk(self, ts: TrainState, num_iterations: int) -> tuple[TrainState, dict[str, jax.Array]]:
-        """``num_iterations`` iterations on device; returns ``train/*`` metrics (loss means over the updating
-        iterations, episode statistics since the previous chunk) and resets the episode aggregates."""
-        ts, m = jax.lax.scan(lambda s, _: self.train_iteration(s), ts, None, length=num_iterations)
-        n_upd = jnp.maximum((m["updates"] > 0).sum(), 1)
-        metrics = {
-            f"train/{k}": (v * (m["updates"] > 0)).sum() / n_upd for k, v in m.items() if k != "updates"
-        }
-        metrics["train/updates"] = m["updates"].sum()
+    def train_chunk(
+        self, ts: TrainState, num_iterations: jax.Array
+    ) -> tuple[TrainState, dict[str, jax.Array]]:
+        """``num_iterations`` (a traced int, so chunks of any length share one compilation) iterations on
+        device; returns ``train/*`` metrics (loss means over the updating iterations, episode statistics since
+        the previous chunk) and resets the episode aggregates."""
+        shapes = jax.eval_shape(self.train_iteration, ts)[1]
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, jnp.float32), shapes)
+
+        def body(_: jax.Array, carry: tuple[TrainState, dict[str, jax.Array], jax.Array]) -> Any:
+            ts, acc, n_upd = carry
+            ts, m = self.train_iteration(ts)
+            acc = jax.tree.map(lambda a, v: a + v.astype(jnp.float32), acc, m)
+            return ts, acc, n_upd + (m["updates"] > 0).astype(jnp.float32)
+
+        ts, acc, n_upd = jax.lax.fori_loop(0, num_iterations, body, (ts, zeros, jnp.zeros((), jnp.float32)))
+        metrics = {f"train/{k}": v / jnp.maximum(n_upd, 1.0) for k, v in acc.items() if k != "updates"}
+        metrics["train/updates"] = acc["updates"]
         metrics |= acting.summarize_episode_stats(ts.stats, "train/")
         return ts.replace(stats=acting.reset_episode_aggregates(ts.stats)), metrics
 
@@ -470,7 +479,7 @@ def train(
     """
     learner = Learner.create(env, config)
     cfg = config
-    ts = learner.init(jax.random.PRNGKey(cfg.seed))
+    ts = jax.jit(learner.init)(jax.random.PRNGKey(cfg.seed))
     ckpt = None
     if run_dir is not None:
         save_config(run_dir, cfg, ALGO)
@@ -478,9 +487,9 @@ def train(
         if resume and ckpt.latest_step() is not None:
             ts = ckpt.restore(ts)
     # distinct buffers for every leaf (init shares arrays between params and targets), so donation works
-    ts = jax.tree.map(lambda x: jnp.array(x, copy=True), ts)
+    ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t))(ts)
     evaluator = make_evaluator(eval_env or env, learner.policy_apply, cfg.eval_episodes, cfg.eval_max_steps)
-    chunk_fn = jax.jit(learner.train_chunk, static_argnums=1, donate_argnums=0)
+    chunk_fn = jax.jit(learner.train_chunk, donate_argnums=0)
 
     total = cfg.num_iterations
     log_k = cfg.every_iterations(cfg.log_every)
@@ -497,9 +506,9 @@ def train(
             progress_fn(it * cfg.steps_per_iteration, em)
 
     while it < total:
-        # chunks end at every log/eval/checkpoint boundary, so resumed runs take the same chunks
+        # chunks end at every log/eval/checkpoint boundary (resumed runs take the same chunks)
         nxt = min(total, *(((it // k) + 1) * k for k in (log_k, eval_k, ckpt_k)))
-        ts, m = chunk_fn(ts, nxt - it)
+        ts, m = chunk_fn(ts, jnp.int32(nxt - it))
         it = nxt
         tm = {k: float(v) for k, v in m.items()}
         metrics.update(tm)

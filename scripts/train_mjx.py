@@ -1,0 +1,178 @@
+"""Train DDPG or PPO on the catheter navigation env (or a probe env) with thousands of parallel envs.
+
+    python scripts/train_mjx.py --algo ddpg --num-envs 1024 --phantom arch1 --target bca --total-steps 600000
+    python scripts/train_mjx.py --algo ddpg --env pointmass --total-steps 200000 --batch-size 4096
+    python scripts/train_mjx.py --resume runs/ddpg_arch1_bca_0
+
+Script options (below) come first in ``--help``; every field of the algorithm's config (``DDPGConfig`` /
+``PPOConfig``) is also settable: ``--gamma 0.98 --actor-network.hidden 512 512`` (``--algo ddpg --help``
+lists them). Logs go to ``runs/<name>/`` (progress.csv, tb/, config.json, run_args.json, checkpoints/,
+policy.npz). ``--resume RUN_DIR`` continues the run in RUN_DIR from its newest checkpoint with its saved
+config and env settings, ending with the same parameters as an uninterrupted run.
+On a CPU-only machine, ``--num-envs`` defaults to a small number (a notice is printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+from typing import Any
+
+CPU_NUM_ENVS = 8
+RUN_ARGS_FILE = "run_args.json"
+PROBES = ("bandit", "pointmass", "imageprobe")
+
+
+def script_parser() -> argparse.ArgumentParser:
+    """Options of the script itself (the algorithm config's options are parsed by tyro)."""
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter, add_help=False
+    )
+    p.add_argument("--algo", choices=("ddpg", "ppo"), default="ddpg")
+    p.add_argument(
+        "--env", default="navigate", help="navigate (mjxcath.make) or a probe: " + ", ".join(PROBES)
+    )
+    p.add_argument("--phantom", default="arch1", help="phantom name for --env navigate")
+    p.add_argument("--target", default="bca", help="target site for --env navigate")
+    p.add_argument(
+        "--obs-type", default="pixels", help="state | pixels | both (navigate); pixels | dict (imageprobe)"
+    )
+    p.add_argument(
+        "--env-kw", action="append", default=[], metavar="KEY=JSON", help="extra env option, repeatable"
+    )
+    p.add_argument(
+        "--num-envs", type=int, default=None, help="parallel envs (default: the config's; small on CPU)"
+    )
+    p.add_argument(
+        "--total-steps", type=int, default=None, help="env steps (sets total_steps / num_timesteps)"
+    )
+    p.add_argument("--name", default=None, help="run name (default <algo>_<env>_<phantom>_<target>_s<seed>)")
+    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    p.add_argument("--no-progress-bar", action="store_true")
+    p.add_argument("-h", "--help", action="store_true")
+    return p
+
+
+def config_class(algo: str) -> type:
+    """The algorithm's config dataclass (``CONFIG_CLASS`` of its module, or its ``<ALGO>Config``)."""
+    from mjxcath.algos import get_algo
+
+    module = get_algo(algo)
+    return getattr(module, "CONFIG_CLASS", None) or getattr(module, f"{algo.upper()}Config")
+
+
+def _set_steps(cfg: Any, num_envs: int | None, total_steps: int | None) -> Any:
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    changes: dict[str, Any] = {}
+    if num_envs is not None:
+        changes["num_envs"] = num_envs
+    if total_steps is not None:
+        changes["total_steps" if "total_steps" in fields else "num_timesteps"] = total_steps
+    return dataclasses.replace(cfg, **changes)
+
+
+def _eval_episodes(cfg: Any) -> int:
+    return int(getattr(cfg, "eval_episodes", getattr(cfg, "num_eval_envs", 10)))
+
+
+def build_env(run_args: dict[str, Any], num_envs: int) -> Any:
+    """The env described by ``run_args`` (``env``, ``phantom``, ``target``, ``obs_type``, ``env_kw``)."""
+    name = run_args["env"]
+    kw = dict(run_args.get("env_kw", {}))
+    if name in PROBES:
+        from mjxcath.envs.probes import make_probe
+
+        if name == "imageprobe":
+            kw.setdefault(
+                "obs_type", run_args["obs_type"] if run_args["obs_type"] in ("pixels", "dict") else "pixels"
+            )
+        return make_probe(name, **kw)
+    import mjxcath
+
+    return mjxcath.make(
+        name,
+        phantom=run_args["phantom"],
+        target=run_args["target"],
+        obs_type=run_args["obs_type"],
+        num_envs=num_envs,
+        **kw,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse options, build envs, train (or resume), export ``policy.npz``."""
+    argv = sys.argv[1:] if argv is None else argv
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    args, rest = script_parser().parse_known_args(argv)
+
+    import jax
+    import tyro
+
+    from mjxcath.algos import get_algo
+    from mjxcath.algos.checkpoint import config_from_dict, latest_checkpoint
+    from mjxcath.algos.logging import make_progress_fn
+
+    if args.resume:
+        run_dir = args.resume.rstrip("/")
+        with open(os.path.join(run_dir, "config.json")) as f:
+            saved = json.load(f)
+        with open(os.path.join(run_dir, RUN_ARGS_FILE)) as f:
+            run_args = json.load(f)
+        algo = saved["algo"]
+        cfg = config_from_dict(config_class(algo), saved["config"])
+        print(f"resuming {run_dir} ({algo}) from checkpoint step {latest_checkpoint(run_dir)}")
+    else:
+        algo = args.algo
+        cls = config_class(algo)
+        if args.help:
+            script_parser().print_help()
+            print("\nAlgorithm options:")
+        cfg = tyro.cli(cls, args=(["--help"] if args.help else rest), prog=f"train_mjx.py --algo {algo}")
+        num_envs = args.num_envs
+        if num_envs is None and jax.default_backend() == "cpu":
+            num_envs = min(CPU_NUM_ENVS, cfg.num_envs)
+            print(f"notice: no accelerator found; using --num-envs {num_envs} (pass --num-envs to override)")
+        cfg = _set_steps(cfg, num_envs, args.total_steps)
+        run_args = {
+            "env": args.env,
+            "phantom": args.phantom,
+            "target": args.target,
+            "obs_type": args.obs_type,
+            "env_kw": {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.env_kw)},
+        }
+        name = (
+            args.name
+            or f"{algo}_{args.env}"
+            + (f"_{args.phantom}_{args.target}" if args.env == "navigate" else "")
+            + f"_s{cfg.seed}"
+        )
+        run_dir = os.path.join(args.runs_dir, name)
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, RUN_ARGS_FILE), "w") as f:
+            json.dump(run_args, f, indent=2)
+
+    env = build_env(run_args, cfg.num_envs)
+    eval_env = build_env(run_args, _eval_episodes(cfg))
+    total = int(getattr(cfg, "total_steps", getattr(cfg, "num_timesteps", 0)))
+    start = (latest_checkpoint(run_dir) or 0) if args.resume else 0
+    backend = jax.default_backend()
+    print(f"{algo} on {run_args['env']}: {cfg.num_envs} envs, {total} env steps, backend {backend}")
+    progress = make_progress_fn(run_dir, total, initial_step=start, progress_bar=not args.no_progress_bar)
+    try:
+        _, metrics = get_algo(algo).train(
+            env, cfg, run_dir=run_dir, progress_fn=progress, eval_env=eval_env, resume=bool(args.resume)
+        )
+    finally:
+        progress.close()
+    shown = {k: round(v, 4) for k, v in metrics.items() if k.startswith("eval/") and not k.endswith("_std")}
+    print(f"done: {run_dir}\n{json.dumps(shown, indent=1)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,328 @@
+"""Tests of the shared learner pieces: replay, compact-pixel replay, episode stats, evaluation, export,
+NumpyPolicy, checkpoints and logging."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxcath.algos import acting, replay
+from mjxcath.algos.checkpoint import (
+    Checkpointer,
+    config_from_dict,
+    config_to_dict,
+    latest_checkpoint,
+    load_config,
+    restore_checkpoint,
+    save_config,
+)
+from mjxcath.algos.evaluation import make_evaluator
+from mjxcath.algos.export import export_policy
+from mjxcath.algos.logging import CSVLogger, make_progress_fn
+from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, dummy_obs
+from mjxcath.envs.probes import ImageProbeEnv, PointMassEnv
+from mjxcath.numpy_policy import NumpyPolicy
+
+# ---- replay ----
+
+
+def _rows(start: int, u: int, e: int) -> dict[str, jax.Array]:
+    """Rows whose value encodes (time, env): v = 100 * t + env."""
+    t = jnp.arange(start, start + u)[:, None]
+    v = (100 * t + jnp.arange(e)[None, :]).astype(jnp.float32)
+    return {"v": v, "vec": jnp.stack([v, -v], axis=-1)}
+
+
+def test_replay_ring_buffer_wraparound() -> None:
+    e, rows = 3, 5
+    buf = replay.replay_init(jax.tree.map(lambda x: x[0], _rows(0, 1, e)), rows)
+    assert buf.num_rows == rows and buf.num_envs == e
+    buf = replay.replay_insert(buf, _rows(0, 2, e))
+    assert int(buf.pos) == 2 and int(buf.size) == 2
+    buf = replay.replay_insert(buf, _rows(2, 2, e))
+    buf = replay.replay_insert(buf, _rows(4, 3, e))  # t = 4, 5, 6: wraps, overwrites t = 0, 1
+    assert int(buf.pos) == 2 and int(buf.size) == 5
+    np.testing.assert_array_equal(np.asarray(buf.data["v"][:, 0]), [500, 600, 200, 300, 400])
+    np.testing.assert_array_equal(np.asarray(buf.data["vec"][1, 2]), [602, -602])
+    # logical row 0 is the oldest (t = 2), logical row 4 the newest (t = 6)
+    g = replay.gather(buf, jnp.array([0, 4]), jnp.array([1, 2]))
+    np.testing.assert_array_equal(np.asarray(g["v"]), [201, 602])
+    with pytest.raises(ValueError):
+        replay.replay_insert(buf, _rows(0, 6, e))
+
+
+def test_replay_sampling_uniform_over_filled() -> None:
+    e, rows = 4, 10
+    sample = jax.jit(replay.replay_sample, static_argnums=2)
+    buf = replay.replay_init(jax.tree.map(lambda x: x[0], _rows(0, 1, e)), rows)
+    buf = replay.replay_insert(buf, _rows(0, 6, e))
+    s = np.asarray(sample(buf, jax.random.PRNGKey(0), 20_000)["v"])
+    t, env = s // 100, s % 100
+    assert t.min() == 0 and t.max() == 5 and env.min() == 0 and env.max() == 3  # only filled rows
+    counts = np.bincount((t * e + env).astype(int), minlength=24)
+    assert counts.min() > 0.7 * 20_000 / 24 and counts.max() < 1.3 * 20_000 / 24
+    # after wrapping, only the newest `rows` rows are sampled
+    buf = replay.replay_insert(buf, _rows(6, 8, e))  # t = 4..13 remain
+    t = np.asarray(sample(buf, jax.random.PRNGKey(1), 20_000)["v"]) // 100
+    assert t.min() == 4 and t.max() == 13
+    assert replay.nbytes_per_transition(buf) == 12.0  # v: 4 bytes, vec: 8 bytes
+
+
+def _python_nstep(r: np.ndarray, d: np.ndarray, term: np.ndarray, gamma: float) -> tuple[float, float, int]:
+    ret, m = 0.0, 0
+    for k in range(len(r)):
+        ret += gamma**k * r[k]
+        m = k
+        if d[k]:
+            break
+    return ret, gamma ** (m + 1) * (1.0 - term[m]), m
+
+
+def test_nstep_targets_match_python_loop() -> None:
+    rng = np.random.default_rng(0)
+    b, n, gamma = 64, 4, 0.9
+    r = rng.normal(size=(b, n)).astype(np.float32)
+    d = (rng.random((b, n)) < 0.3).astype(np.float32)
+    term = d * (rng.random((b, n)) < 0.5)  # a done step is a termination or a truncation
+    ret, disc, last = replay.nstep_targets(jnp.asarray(r), jnp.asarray(d), jnp.asarray(term), gamma)
+    for i in range(b):
+        want = _python_nstep(r[i], d[i], term[i], gamma)
+        np.testing.assert_allclose([float(ret[i]), float(disc[i])], want[:2], rtol=1e-5, atol=1e-6)
+        assert int(last[i]) == want[2]
+
+
+def test_nstep_sampling_uses_consecutive_steps_across_wraparound() -> None:
+    e, rows, n, gamma = 2, 7, 3, 0.5
+    rng = np.random.default_rng(1)
+    total_t = 12
+    rew = rng.normal(size=(total_t, e)).astype(np.float32)
+    done = (rng.random((total_t, e)) < 0.3).astype(np.float32)
+    term = done * (rng.random((total_t, e)) < 0.5)
+    ids = (100 * np.arange(total_t)[:, None] + np.arange(e)[None]).astype(np.float32)
+
+    def tr(t0: int, t1: int) -> acting.Transition:
+        s = slice(t0, t1)
+        return acting.Transition(
+            obs=jnp.asarray(ids[s]),
+            action=jnp.zeros((t1 - t0, e, 1)),
+            reward=jnp.asarray(rew[s]),
+            done=jnp.asarray(done[s]),
+            terminated=jnp.asarray(term[s]),
+            next_obs=jnp.asarray(ids[s] + 0.5),
+            extras={},
+        )
+
+    buf = replay.replay_init(jax.tree.map(lambda x: x[0], tr(0, 1)), rows)
+    for t0 in range(0, total_t, 4):
+        buf = replay.replay_insert(buf, tr(t0, t0 + 4))
+    batch, ret, disc = replay.replay_sample_nstep(buf, jax.random.PRNGKey(2), 256, n, gamma)
+    for obs, nxt, g, dc in zip(
+        np.asarray(batch.obs), np.asarray(batch.next_obs), np.asarray(ret), np.asarray(disc), strict=True
+    ):
+        t, env = int(obs) // 100, int(obs) % 100
+        assert total_t - rows <= t <= total_t - n  # window inside the stored rows
+        want_ret, want_disc, m = _python_nstep(
+            rew[t : t + n, env], done[t : t + n, env], term[t : t + n, env], gamma
+        )
+        np.testing.assert_allclose([g, dc], [want_ret, want_disc], rtol=1e-5, atol=1e-6)
+        assert nxt == ids[t + m, env] + 0.5
+
+
+def obs_batch(obs: object) -> tuple[int, int]:
+    """(E, 2): the action shape for a batch of image or dict observations."""
+    leaf = obs["pixels"] if isinstance(obs, dict) else obs
+    return (leaf.shape[0], 2)
+
+
+def test_compact_pixel_replay_rerenders_same_images() -> None:
+    for obs_type in ("pixels", "dict"):
+        env = ImageProbeEnv(size=36, obs_type=obs_type, episode_length=4)
+        codec = acting.make_obs_codec(env, compact_pixels=True)
+        assert codec.compact
+        e = 3
+        state = acting.batched_reset(env, jax.random.PRNGKey(0), e)
+        stats = acting.init_episode_stats(state)
+        policy = lambda ps, obs, key: (jax.random.uniform(key, obs_batch(obs), minval=-1, maxval=1), ps, {})
+        plain = acting.make_obs_codec(env, compact_pixels=False)
+
+        @jax.jit
+        def unroll_both(state, stats, env=env, codec=codec, plain=plain, policy=policy):  # noqa: ANN001, ANN202
+            key = jax.random.PRNGKey(1)
+            traj = acting.unroll(env, codec, policy, state, None, stats, key, 9)[3]
+            return traj, acting.unroll(env, plain, policy, state, None, stats, key, 9)[3]
+
+        traj, ref = unroll_both(state, stats)
+        assert float(ref.done.sum()) > 0  # episodes ended, so next_obs came from final_render_state
+        stored = traj.obs["pixels"] if obs_type == "dict" else traj.obs
+        assert stored.dtype == jnp.float16 and stored.shape == (9, e, 2)
+        buf = replay.replay_init(jax.tree.map(lambda x: x[0], traj), 16)
+        buf = replay.replay_insert(buf, traj)
+        row, env_idx = jnp.arange(9).repeat(e), jnp.tile(jnp.arange(e), 9)
+        sample = replay.gather(buf, row, env_idx)
+        decoded = jax.jit(codec.decode)
+        for got, want in ((decoded(sample.obs), ref.obs), (decoded(sample.next_obs), ref.next_obs)):
+            want = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), want)
+            jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), got, want)
+
+
+# ---- episode statistics and evaluation ----
+
+
+def test_episode_stats_match_python_loop() -> None:
+    env = PointMassEnv(episode_length=5)
+    e, steps = 4, 13
+    state = acting.batched_reset(env, jax.random.PRNGKey(3), e)
+    stats = acting.init_episode_stats(state)
+    actions = jax.random.uniform(jax.random.PRNGKey(4), (steps, e, 2), minval=-1, maxval=1)
+    episodes: list[tuple[float, int, float, float]] = []
+    run = [[0.0, 0, 0.0, -np.inf] for _ in range(e)]
+    step = jax.jit(
+        lambda s, st, a: (lambda n: (n, acting.update_episode_stats(st, n)))(acting.batched_step(env, s, a))
+    )
+    for t in range(steps):
+        state, stats = step(state, stats, actions[t])
+        for i in range(e):
+            w = float(state.metrics["wall_force"][i])
+            run[i] = [run[i][0] + float(state.reward[i]), run[i][1] + 1, run[i][2] + w, max(run[i][3], w)]
+            if state.done[i]:
+                episodes.append((run[i][0], run[i][1], run[i][2] / run[i][1], run[i][3]))
+                run[i] = [0.0, 0, 0.0, -np.inf]
+    summary = acting.summarize_episode_stats(stats)
+    ep = np.array(episodes)
+    assert float(summary["train/episodes"]) == len(episodes) >= e
+    np.testing.assert_allclose(float(summary["train/episode_reward"]), ep[:, 0].mean(), rtol=1e-5)
+    np.testing.assert_allclose(float(summary["train/episode_length"]), ep[:, 1].mean(), rtol=1e-6)
+    np.testing.assert_allclose(float(summary["train/wall_force"]), ep[:, 2].mean(), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(float(summary["train/wall_force_max"]), ep[:, 3].mean(), rtol=1e-5, atol=1e-7)
+    cleared = acting.summarize_episode_stats(acting.reset_episode_aggregates(stats))
+    assert np.isnan(float(cleared["train/episode_reward"]))
+
+
+def test_evaluation_with_known_policies() -> None:
+    env = PointMassEnv(episode_length=20)
+    idle = make_evaluator(env, lambda p, obs: jnp.zeros((obs.shape[0], 2)), num_episodes=8, max_steps=100)
+    m = idle(None, jax.random.PRNGKey(0))
+    # starting >= 0.1 away is possible but not certain; an idle policy either succeeds at once or times out
+    assert float(m["eval/episode_length"]) <= 20.0
+    np.testing.assert_allclose(
+        float(m["eval/episode_seconds"]), float(m["eval/episode_length"]) * env.dt, rtol=1e-6
+    )
+    greedy = lambda p, obs: jnp.clip((obs[:, 2:] - obs[:, :2]) / 0.1, -1.0, 1.0)
+    m = make_evaluator(env, greedy, num_episodes=16, max_steps=100)(None, jax.random.PRNGKey(1))
+    assert float(m["eval/success_rate"]) == 1.0
+    assert float(m["eval/episode_length"]) < 20 and float(m["eval/wall_force_max"]) == 0.0
+    # reward = -distance per step then +10: bounded by 10 minus the path length
+    assert 0.0 < float(m["eval/episode_reward"]) < 10.0
+
+
+# ---- export / NumpyPolicy ----
+
+
+@pytest.mark.parametrize(
+    "obs_kind,net,output_size",
+    [
+        ("image128", NetworkConfig(hidden=(64,)), 2),  # the paper's NatureCNN on 128x128 greyscale
+        ("state", NetworkConfig(hidden=(32, 32), state_hidden=(16,), activation="tanh"), 4),  # PPO-like head
+        ("dict", NetworkConfig(hidden=(32,), cnn_dense=32, activation="elu"), 2),
+    ],
+)
+def test_numpy_policy_matches_jax(
+    tmp_path: os.PathLike, obs_kind: str, net: NetworkConfig, output_size: int
+) -> None:
+    rng = np.random.default_rng(0)
+    b, a = 5, 2
+    if obs_kind == "image128":
+        obs = rng.integers(0, 256, (b, 128, 128, 1), dtype=np.uint8)
+    elif obs_kind == "state":
+        obs = rng.normal(size=(b, 7)).astype(np.float32)
+    else:
+        obs = {
+            "pixels": rng.integers(0, 256, (b, 36, 36, 3), dtype=np.uint8),
+            "state": rng.normal(size=(b, 5)),
+        }
+        obs["state"] = obs["state"].astype(np.float32)
+    example = jax.tree.map(lambda x: x[0], obs)
+    module = PolicyNetwork(net, output_size)
+    params = jax.jit(module.init)(jax.random.PRNGKey(1), dummy_obs(None, example))
+    # non-trivial head so that the tanh is not in its linear regime
+    params = jax.tree.map(lambda x: x * 30.0 if x.ndim == 2 and x.shape[-1] == output_size else x, params)
+    want = np.tanh(np.asarray(jax.jit(module.apply)(params, obs))[:, :a])
+    path = export_policy(str(tmp_path), net, params, a, example, output_size)
+    policy = NumpyPolicy(path)
+    got = policy(obs)
+    assert got.shape == (b, a) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    single = policy(example)  # unbatched
+    assert single.shape == (a,)
+    np.testing.assert_allclose(single, want[0], atol=1e-5)
+
+
+def test_numpy_policy_imports_only_numpy() -> None:
+    import ast
+    import inspect
+
+    import mjxcath.numpy_policy as m
+
+    tree = ast.parse(inspect.getsource(m))
+    mods = {n.names[0].name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)}
+    mods |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert mods <= {"numpy", "json", "typing", "__future__"}
+
+
+# ---- checkpoints and logging ----
+
+
+@dataclasses.dataclass(frozen=True)
+class _Cfg:
+    lr: float = 1e-3
+    sizes: tuple[int, ...] = (4, 5)
+    net: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+
+
+def test_checkpoint_roundtrip_and_config_json(tmp_path: os.PathLike) -> None:
+    run = str(tmp_path)
+    assert latest_checkpoint(run) is None
+    state = {"w": jnp.arange(4.0), "key": jax.random.PRNGKey(3), "n": jnp.int32(7), "none": None}
+    ckpt = Checkpointer(run, max_to_keep=2)
+    for step in (10, 20, 30):
+        ckpt.save(step, {**state, "w": state["w"] * (step // 10), "n": state["n"] * (step // 10)})
+    ckpt.close()
+    assert latest_checkpoint(run) == 30
+    assert sorted(os.listdir(os.path.join(run, "checkpoints"))) == ["20", "30"]
+    restored = restore_checkpoint(run, state)
+    np.testing.assert_array_equal(np.asarray(restored["w"]), np.arange(4.0) * 3)
+    assert restored["key"].dtype == jnp.uint32 and int(restored["n"]) == 21
+    np.testing.assert_array_equal(
+        np.asarray(restore_checkpoint(run, state, step=20)["w"]), np.arange(4.0) * 2
+    )
+
+    cfg = _Cfg(lr=0.5, sizes=(1, 2, 3), net=NetworkConfig(hidden=(7,), activation="tanh"))
+    save_config(run, cfg, "test")
+    algo, back = load_config(run, _Cfg)
+    assert algo == "test" and back == cfg and isinstance(back.net.hidden, tuple)
+    assert config_from_dict(_Cfg, config_to_dict(cfg)) == cfg
+    with pytest.raises(ValueError):
+        config_from_dict(_Cfg, {"bogus": 1})
+
+
+def test_csv_and_tensorboard_logging(tmp_path: os.PathLike) -> None:
+    run = str(tmp_path)
+    fn = make_progress_fn(run, total_steps=100, progress_bar=False)
+    fn(10, {"train/episode_reward": jnp.float32(-1.5)})
+    fn(20, {"train/episode_reward": -1.0, "eval/success_rate": np.float32(0.5)})  # new column
+    fn.close()
+    with open(os.path.join(run, "progress.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["step"]) for r in rows] == [10.0, 20.0]
+    assert float(rows[1]["eval/success_rate"]) == 0.5 and rows[0]["eval/success_rate"] == ""
+    assert any(n.startswith("events.out.tfevents") for n in os.listdir(os.path.join(run, "tb")))
+    more = CSVLogger(run)  # appending after a restart keeps the header and old rows
+    more(30, {"train/episode_reward": 0.0})
+    with open(os.path.join(run, "progress.csv")) as f:
+        assert len(list(csv.DictReader(f))) == 3
