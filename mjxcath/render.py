@@ -101,7 +101,9 @@ class PinholeCamera:
         if cam_id < 0:
             raise ValueError(f"model has no camera named {camera!r}")
         if int(model.cam_projection[cam_id]) != int(mujoco.mjtProjection.mjPROJ_PERSPECTIVE):
-            raise NotImplementedError(f"camera {camera!r} is orthographic; only perspective cameras are supported")
+            raise NotImplementedError(
+                f"camera {camera!r} is orthographic; only perspective cameras are supported"
+            )
         if np.any(model.cam_sensorsize[cam_id] > 0):
             raise NotImplementedError(f"camera {camera!r} uses sensorsize/intrinsics; only fovy is supported")
         data = mujoco.MjData(model)
@@ -320,7 +322,9 @@ class TopViewRenderer:
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         cath_depth = -self.camera.to_camera(data.geom_xpos[self.geom_ids])[:, 2]
-        depths = cath_depth if verts is None else np.concatenate([cath_depth, -self.camera.to_camera(verts)[:, 2]])
+        depths = (
+            cath_depth if verts is None else np.concatenate([cath_depth, -self.camera.to_camera(verts)[:, 2]])
+        )
         mean_depth = float(np.mean(depths))
         self.origin = (self.camera.pos - mean_depth * self.camera.mat[:, 2]).astype(np.float32)
 
@@ -330,12 +334,16 @@ class TopViewRenderer:
         else:
             zmin = float(np.min(depths)) - extent
         if zmin <= extent:
-            raise ValueError(f"catheter may come within {zmin:.4g} m of the camera; set RenderConfig.min_depth")
+            raise ValueError(
+                f"catheter may come within {zmin:.4g} m of the camera; set RenderConfig.min_depth"
+            )
         self.min_depth = zmin
         # largest offset of a capsule's projection from its centre's projection, in pixels: offsets of size e
         # at depth >= zmin - e move the image by <= f e sqrt(1 + t^2) / (zmin - e), t = tan(half diagonal)
         tan_diag = math.hypot(0.5 * w, 0.5 * h) / self.camera.focal
-        radius_px = max(float(np.max(self.radius)) * self.camera.focal / (zmin - extent), config.min_radius_px)
+        radius_px = max(
+            float(np.max(self.radius)) * self.camera.focal / (zmin - extent), config.min_radius_px
+        )
         half_px = float(np.max(self.half_length)) * self.camera.focal / (zmin - extent)
         reach = (half_px + radius_px + (0.5 if config.antialias else 0.0)) * math.sqrt(1 + tan_diag**2)
         self.patch_half = int(math.ceil(reach + 0.5))
@@ -406,7 +414,9 @@ class TopViewRenderer:
 
             def body(img: jax.Array, cap: tuple[jax.Array, jax.Array, jax.Array]) -> tuple[jax.Array, None]:
                 a, b, r = cap
-                return jnp.maximum(img, _capsule_alpha(a, b, r, rays, f, cfg.antialias, cfg.min_radius_px)), None
+                return jnp.maximum(
+                    img, _capsule_alpha(a, b, r, rays, f, cfg.antialias, cfg.min_radius_px)
+                ), None
 
             img, _ = jax.lax.scan(body, jnp.zeros(h * w, jnp.float32), (a_c, b_c, radius))
             return img.reshape(h, w)
@@ -605,7 +615,9 @@ def build_render_test_scene(
         )
         for name, pos in phantom.targets.items():
             spec.worldbody.add_site(name=name, pos=np.asarray(pos, float).tolist(), size=[0.002, 0, 0])
-    parent = spec.worldbody.add_body(name="catheter_mount", pos=list(base_pos), quat=[0.5**0.5, -(0.5**0.5), 0, 0])
+    parent = spec.worldbody.add_body(
+        name="catheter_mount", pos=list(base_pos), quat=[0.5**0.5, -(0.5**0.5), 0, 0]
+    )
     for i in range(num_links):
         body = parent.add_body(name=f"cath_link{i:03d}", pos=[0, 0, 0 if i == 0 else pitch])
         if i > 0:

@@ -14,74 +14,23 @@ import pytest
 from brax.training.acme import running_statistics
 
 from mjxcath.algos import checkpoint, ppo
-from mjxcath.algos.networks import NetworkConfig
+from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
 from mjxcath.envs.base import Env, State
+from mjxcath.envs.probes import BanditEnv, ImageProbeEnv
 from mjxcath.numpy_policy import NumpyPolicy
 
 # -------------------------------------------------------------------------------------------------------
 # Tiny probe envs (known answers)
 
 
-class BanditProbe(Env):
-    """One-step contextual bandit: obs ``x ~ U[-1, 1]^2``, reward ``1 - (a - x_0 / 2)^2``; always terminates.
-
-    The optimal deterministic policy gets reward 1; a random policy about 0.58.
-    """
-
-    def _obs(self, rng: jax.Array) -> jax.Array:
-        return jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
-
-    def reset(self, rng: jax.Array) -> State:
-        rng, k = jax.random.split(rng)
-        obs = self._obs(k)
-        zero = jnp.zeros(())
-        info = {"rng": rng, "steps": zero, "truncation": zero, "terminated": zero, "final_obs": obs}
-        return State(None, obs, zero, zero, {"success": zero}, info)
-
-    def step(self, state: State, action: jax.Array) -> State:
-        rng, k = jax.random.split(state.info["rng"])
-        err = action[0] - 0.5 * state.obs[0]
-        reward = 1.0 - jnp.square(err)
-        one = jnp.ones(())
-        info = {"rng": rng, "steps": jnp.zeros(()), "truncation": jnp.zeros(()), "terminated": one}
-        info["final_obs"] = state.obs
-        success = (jnp.abs(err) < 0.1).astype(jnp.float32)
-        return State(None, self._obs(k), reward, one, {"success": success}, info)
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def observation_shape(self) -> tuple[int, ...]:
-        return (2,)
-
-    @property
-    def dt(self) -> float:
-        return 0.01
-
-
 class PointProbe(Env):
-    """1-D point mass ``x' = x + 0.2 a``, reward ``-|x|``, time-out after ``horizon`` steps (truncation).
+    """1-D point mass ``x' = x + 0.2 a``, reward ``-|x|``, time-out after ``horizon`` steps (truncation)."""
 
-    ``image=True`` gives a uint8 ``(8, 8, 1)`` image of the position plus ``[x, 0]`` as ``state`` (dict obs);
-    ``pixels_only=True`` the image alone.
-    """
-
-    def __init__(self, horizon: int = 8, image: bool = False, pixels_only: bool = False) -> None:
+    def __init__(self, horizon: int = 8) -> None:
         self.horizon = horizon
-        self.image = image or pixels_only
-        self.pixels_only = pixels_only
 
-    def _obs(self, x: jax.Array) -> Any:
-        vec = jnp.stack([x, jnp.zeros(())])
-        if not self.image:
-            return vec
-        col = jnp.clip(jnp.round((x + 1.0) * 3.5), 0, 7).astype(jnp.int32)
-        img = (jnp.arange(8)[None, :] == col).astype(jnp.uint8) * jnp.ones((8, 1), jnp.uint8) * 255
-        if self.pixels_only:
-            return img[..., None]
-        return {"pixels": img[..., None], "state": vec}
+    def _obs(self, x: jax.Array) -> jax.Array:
+        return jnp.stack([x, jnp.zeros(())])
 
     def _start(self, rng: jax.Array) -> jax.Array:
         return jax.random.uniform(rng, (), minval=-1.0, maxval=1.0)
@@ -117,11 +66,7 @@ class PointProbe(Env):
         return 1
 
     @property
-    def observation_shape(self) -> Any:
-        if self.pixels_only:
-            return (8, 8, 1)
-        if self.image:
-            return {"pixels": (8, 8, 1), "state": (2,)}
+    def observation_shape(self) -> tuple[int, ...]:
         return (2,)
 
     @property
@@ -190,17 +135,17 @@ def test_gae_matches_python_loop_with_truncation_and_termination() -> None:
 
 
 SMALL = ppo.PPOConfig(
-    num_timesteps=16 * 4 * 6,
+    total_steps=16 * 4 * 6,
     num_envs=16,
     unroll_length=4,
     num_minibatches=2,
     num_epochs=2,
     policy_network=NetworkConfig(hidden=(32,)),
     value_network=NetworkConfig(hidden=(32,)),
-    eval_every_steps=16 * 4 * 2,
-    num_eval_envs=4,
+    eval_every=16 * 4 * 2,
+    eval_episodes=4,
     eval_max_steps=20,
-    checkpoint_every_steps=16 * 4 * 3,
+    checkpoint_every=16 * 4 * 3,
 )
 
 
@@ -227,29 +172,38 @@ def test_rollout_bootstraps_on_final_obs_value() -> None:
 
 
 BANDIT = ppo.PPOConfig(
-    num_timesteps=64 * 8 * 30,
+    total_steps=64 * 8 * 30,
     num_envs=64,
     unroll_length=8,
     num_minibatches=4,
     num_epochs=4,
     learning_rate=3e-3,
     entropy_cost=1e-4,
-    eval_every_steps=0,
-    checkpoint_every_steps=0,
+    policy_network=NetworkConfig(hidden=(64, 64)),
+    value_network=NetworkConfig(hidden=(64, 64)),
+    eval_every=0,
+    checkpoint_every=0,
 )
 
 
+def _policy_action(config: ppo.PPOConfig, params: Any, obs: Any, action_size: int) -> jax.Array:
+    """Deterministic action of the params ``train`` returns, through the shared PolicyNetwork."""
+    out = PolicyNetwork(config.policy_network, 2 * action_size).apply(params, obs)
+    return deterministic_action(out, action_size)
+
+
 def test_ppo_solves_bandit_probe() -> None:
-    env = BanditProbe()
+    """The shared 1-step bandit probe: the deterministic policy reaches the known optimum a*(c)."""
+    env = BanditEnv()
     t0 = time.time()
     params, metrics = ppo.train(env, BANDIT)
     assert time.time() - t0 < 120
-    nets = ppo.make_networks(env.observation_shape, env.action_size, BANDIT)
     obs = jax.random.uniform(jax.random.PRNGKey(3), (256, 2), minval=-1.0, maxval=1.0)
-    act = ppo.deterministic_action(nets, params.normalizer, params.policy, obs)
-    err = np.asarray(act[:, 0] - 0.5 * obs[:, 0])
+    err = np.linalg.norm(
+        np.asarray(_policy_action(BANDIT, params, obs, 2) - env.optimal_action(obs)), axis=-1
+    )
     assert np.sqrt(np.mean(err**2)) < 0.1, np.sqrt(np.mean(err**2))
-    assert metrics["train/episode_reward"] > 0.9
+    assert metrics["eval/episode_reward"] > -0.01 and metrics["train/episode_reward"] > -0.05, metrics
 
 
 def _leaves_equal(a: Any, b: Any) -> bool:
@@ -268,14 +222,25 @@ def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     assert _leaves_equal(full, again)
     assert m_full == pytest.approx(m_again, nan_ok=True)
 
-    half = dataclasses.replace(SMALL, num_timesteps=SMALL.checkpoint_every_steps)
+    half = dataclasses.replace(SMALL, total_steps=SMALL.checkpoint_every)
     run = str(tmp_path / "resumed")
     ppo.train(env, half, run_dir=run)
-    assert checkpoint.latest_checkpoint(run) == SMALL.checkpoint_every_steps
+    assert checkpoint.latest_checkpoint(run) == SMALL.checkpoint_every
     steps: list[int] = []
     resumed, _ = ppo.train(env, SMALL, run_dir=run, resume=True, progress_fn=lambda s, m: steps.append(s))
-    assert steps[0] == SMALL.checkpoint_every_steps + SMALL.batch_size  # it did not start over
+    assert steps[0] == SMALL.checkpoint_every + SMALL.batch_size  # it did not start over
     assert _leaves_equal(full, resumed)
+    # the whole final training state (params, optimiser, normaliser, envs, rng) is the same
+    nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
+    target = ppo.init_train_state(env, nets, SMALL, ppo.make_optimizer(SMALL))
+    end = SMALL.num_iterations * SMALL.batch_size
+    ts_full = checkpoint.restore_checkpoint(str(tmp_path / "full"), target, end)
+    ts_resumed = checkpoint.restore_checkpoint(run, target, end)
+    assert int(ts_full.iteration) == SMALL.num_iterations
+    assert _leaves_equal(ts_full, ts_resumed)
+    assert not _leaves_equal(ts_full.params, target.params)
+    cfg, restored, out_size = ppo.restore_policy(run, env)
+    assert cfg == SMALL.policy_network and out_size == 2 and _leaves_equal(restored, resumed)
     assert checkpoint.load_config(run, ppo.PPOConfig) == ("ppo", SMALL)
     assert os.path.exists(os.path.join(run, "policy.npz"))
 
@@ -328,50 +293,68 @@ def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
+def _final_train_state(run_dir: str, env: Env, config: ppo.PPOConfig) -> ppo.TrainState:
+    """The newest checkpointed training state of a run."""
+    nets = ppo.make_networks(
+        env.observation_shape, env.action_size, config, env.reset(jax.random.PRNGKey(0)).obs
+    )
+    target = ppo.init_train_state(env, nets, config, ppo.make_optimizer(config))
+    return checkpoint.restore_checkpoint(run_dir, target)
+
+
+TINY_CNN = NetworkConfig(
+    cnn_channels=(8, 8), cnn_kernels=(3, 3), cnn_strides=(2, 1), cnn_dense=32, hidden=(32,)
+)
+
+
 def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None:
-    """Same through train() on {"pixels", "state"} observations (CNN encoder; state features after pixels)."""
-    env = PointProbe(horizon=5, image=True)
-    tiny_cnn = NetworkConfig(
-        cnn_channels=(4, 4), cnn_kernels=(3, 3), cnn_strides=(2, 1), cnn_dense=16, hidden=(32,)
-    )
+    """Through train() on {"pixels", "state"} observations (CNN encoder; state features after the pixels'):
+    the returned params, policy.npz and the JAX policy with its normaliser agree within 1e-5."""
+    env = ImageProbeEnv(size=12, obs_type="dict", episode_length=5)
     config = dataclasses.replace(
-        SMALL,
-        num_timesteps=SMALL.batch_size * 2,
-        eval_every_steps=0,
-        policy_network=tiny_cnn,
-        value_network=tiny_cnn,
+        SMALL, total_steps=SMALL.batch_size * 2, policy_network=TINY_CNN, value_network=TINY_CNN
     )
-    params, _ = ppo.train(env, config, run_dir=str(tmp_path))
+    folded, _ = ppo.train(env, config, run_dir=str(tmp_path))
+    params = ppo.policy_params_of(_final_train_state(str(tmp_path), env, config))
     assert float(np.abs(np.asarray(params.normalizer.mean)).sum()) > 0  # the normaliser was updated
     example = env.reset(jax.random.PRNGKey(0)).obs
     nets = ppo.make_networks(env.observation_shape, env.action_size, config, example)
     obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 32)).obs
-    # away from the normaliser's mean (not in state[1], always 0 in training: its std is the 1e-6 floor)
-    obs = {"pixels": obs["pixels"], "state": obs["state"] * 1.5 + jnp.array([0.5, 0.0])}
-    policy = _scale_head(params.policy, 3.0)
-    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, policy, obs))
-    got = NumpyPolicy(
-        ppo.export_ppo_policy(str(tmp_path), config, params._replace(policy=policy), 1, example)
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
+    np.testing.assert_allclose(_policy_action(config, folded, obs, 2), want, atol=1e-5)
+    np.testing.assert_allclose(
+        NumpyPolicy(str(tmp_path / "policy.npz"))(jax.tree.map(np.asarray, obs)), want, atol=1e-5
     )
+    # a larger output layer, so the comparison is not near zero
+    params = params._replace(policy=_scale_head(params.policy, 30.0))
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
+    got = NumpyPolicy(ppo.export_ppo_policy(str(tmp_path / "x.npz"), config, params, 2, example))
     got = got(jax.tree.map(np.asarray, obs))
-    assert got.shape == (32, 1) and np.std(want) > 1e-3, want
+    assert got.shape == (32, 2) and np.std(want) > 0.05, want
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-def test_ppo_from_image_observations_learns_point_probe() -> None:
-    """Pixels only, through the CNN encoder: PPO drives the point to 0 (random policy: about -0.55 a step)."""
-    env = PointProbe(horizon=8, pixels_only=True)
+@pytest.mark.slow
+def test_ppo_learns_image_probe_from_pixels() -> None:
+    """Pixels only, through the CNN encoder: PPO learns to move the dot to the centre (~30 s on 2 CPU cores;
+    measured: eval success 0.16 after 5k steps, 1.0 after 20k)."""
+    env = ImageProbeEnv(size=12, obs_type="pixels", episode_length=20)
     config = ppo.PPOConfig(
-        num_timesteps=64 * 16 * 25,
+        total_steps=64 * 16 * 25,
         num_envs=64,
         unroll_length=16,
         num_minibatches=4,
         learning_rate=1e-3,
-        discounting=0.9,
-        policy_network=NetworkConfig(cnn_channels=(8,), cnn_kernels=(3,), cnn_strides=(1,), cnn_dense=32),
-        value_network=NetworkConfig(cnn_channels=(8,), cnn_kernels=(3,), cnn_strides=(1,), cnn_dense=32),
-        eval_every_steps=0,
-        checkpoint_every_steps=0,
+        discounting=0.95,
+        policy_network=TINY_CNN,
+        value_network=TINY_CNN,
+        eval_every=64 * 16 * 5,
+        eval_episodes=32,
+        checkpoint_every=0,
     )
-    _, metrics = ppo.train(env, config)
-    assert metrics["train/episode_reward"] / 8 > -0.3, metrics["train/episode_reward"]
+    evals: list[float] = []
+    _, metrics = ppo.train(
+        env, config, progress_fn=lambda s, m: evals.append(m.get("eval/success_rate", -1.0))
+    )
+    evals = [e for e in evals if e >= 0]
+    assert evals[0] < 0.5 and metrics["eval/success_rate"] > 0.8, (evals, metrics)

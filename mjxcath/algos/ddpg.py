@@ -164,8 +164,8 @@ class Networks:
 
     def actor_full_params(self, actor_params: PyTree, critic_params: PyTree) -> PyTree:
         """PolicyNetwork params; a shared encoder is taken from the critic (gradient stopped)."""
-        if not self.shared_encoder:
-            return actor_params
+        if not self.shared_encoder or "encoder" not in critic_params["params"]:
+            return actor_params  # separate encoders, or a parameter-free (identity) encoder
         enc = jax.lax.stop_gradient(critic_params["params"]["encoder"])
         return {"params": {**actor_params["params"], "encoder": enc}}
 

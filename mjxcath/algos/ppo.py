@@ -22,11 +22,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from brax.training import distribution
 from brax.training import networks as brax_networks
@@ -52,7 +54,7 @@ class PPOConfig:
 
     seed: int = 0
     """PRNG seed; a run is deterministic for a seed."""
-    num_timesteps: int = 600_000
+    total_steps: int = 600_000
     """Environment steps (summed over envs) to train for; rounded up to whole iterations."""
     num_envs: int = 256
     """Vectorised environments stepped together."""
@@ -82,20 +84,22 @@ class PPOConfig:
     """Standardise advantages per minibatch."""
     normalize_observations: bool = True
     """Running mean/std normalisation of state (float vector) observations; images are never normalised."""
-    policy_network: NetworkConfig = NetworkConfig()
+    policy_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     """Policy architecture (NatureCNN for images, as DDPG's actor); outputs ``2 * action_size`` logits."""
-    value_network: NetworkConfig = NetworkConfig()
+    value_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     """Value architecture (its own encoder)."""
     init_noise_std: float = 1.0
     """Initial std of the pre-tanh Gaussian (softplus offset of the std logits at init)."""
-    eval_every_steps: int = 100_000
-    """Evaluate (deterministic policy on ``eval_env``) every this many env steps; <= 0 disables it."""
-    num_eval_envs: int = 10
+    eval_every: int = 100_000
+    """Env steps between evaluations of the deterministic policy on ``eval_env`` (0 = only at the end)."""
+    eval_episodes: int = 10
     """Episodes per evaluation (paper: 10), run in parallel."""
     eval_max_steps: int = 2000
     """Cap on the steps of an evaluation episode (the env's own time limit normally ends it first)."""
-    checkpoint_every_steps: int = 100_000
-    """Save the full training state every this many env steps (and at the end); <= 0: only at the end."""
+    checkpoint_every: int = 100_000
+    """Env steps between checkpoints of the full training state (0 = only at the end); needs a run_dir."""
+    checkpoints_to_keep: int = 3
+    """Newest checkpoints kept on disk."""
 
     @property
     def batch_size(self) -> int:
@@ -109,16 +113,20 @@ class PPOConfig:
 
     @property
     def num_iterations(self) -> int:
-        """Training iterations needed to reach ``num_timesteps``."""
-        return max(1, math.ceil(self.num_timesteps / self.batch_size))
+        """Training iterations needed to reach ``total_steps``."""
+        return max(1, math.ceil(self.total_steps / self.batch_size))
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` on inconsistent sizes."""
+    def __post_init__(self) -> None:
+        if min(self.num_envs, self.unroll_length, self.num_minibatches, self.num_epochs) < 1:
+            raise ValueError("num_envs, unroll_length, num_minibatches and num_epochs must be >= 1")
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"num_envs * unroll_length = {self.batch_size} is not divisible by "
                 f"num_minibatches = {self.num_minibatches}"
             )
+
+
+CONFIG_CLASS = PPOConfig
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -485,11 +493,14 @@ def make_train_iteration(
     networks: brax_ppo_networks.PPONetworks,
     config: PPOConfig,
     optimizer: optax.GradientTransformation,
+    donate: bool = False,
 ) -> Callable[[TrainState], tuple[TrainState, Metrics]]:
-    """``train_iteration`` jitted with the env, networks, config and optimiser bound (traced once)."""
-    return jax.jit(
-        functools.partial(train_iteration, env=env, networks=networks, config=config, optimizer=optimizer)
-    )
+    """``train_iteration`` jitted with the env, networks, config and optimiser bound (traced once).
+
+    ``donate``: reuse the input state's buffers for the output (the caller must not use the input again).
+    """
+    fn = functools.partial(train_iteration, env=env, networks=networks, config=config, optimizer=optimizer)
+    return jax.jit(fn, donate_argnums=(0,) if donate else ())
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -545,11 +556,20 @@ def fold_normalizer(
     return params
 
 
+def deterministic_policy_params(config: PPOConfig, params: PPOPolicyParams, example_obs: Any) -> Params:
+    """``PolicyNetwork(config.policy_network, 2 * A)`` params acting on raw observations (normaliser folded
+    in; unchanged when observation normalisation is off or the obs has no state part), host arrays."""
+    policy = params.policy
+    if config.normalize_observations:
+        policy = fold_normalizer(policy, params.normalizer, config.policy_network, example_obs)
+    return jax.device_get(policy)
+
+
 def export_ppo_policy(
     path: str, config: PPOConfig, params: PPOPolicyParams, action_size: int, example_obs: Any
 ) -> str:
     """Write the deterministic PPO policy ``tanh(loc)`` (normaliser folded in) to ``policy.npz``."""
-    folded = fold_normalizer(params.policy, params.normalizer, config.policy_network, example_obs)
+    folded = deterministic_policy_params(config, params, example_obs)
     return export.export_policy(
         path, config.policy_network, folded, action_size, example_obs, output_size=2 * action_size
     )
@@ -567,8 +587,8 @@ def _make_evaluator(
     def policy_apply(params: PPOPolicyParams, obs: Observation) -> jax.Array:
         return deterministic_action(networks, params.normalizer, params.policy, obs)
 
-    run = evaluation.make_evaluator(env, policy_apply, config.num_eval_envs, config.eval_max_steps)
-    base = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x5EED)
+    run = evaluation.make_evaluator(env, policy_apply, config.eval_episodes, config.eval_max_steps)
+    base = jax.random.PRNGKey(config.seed + 1)
 
     def evaluate(params: PPOPolicyParams, env_steps: int) -> dict[str, float]:
         return algo_logging.to_floats(run(params, jax.random.fold_in(base, env_steps)))
@@ -589,35 +609,38 @@ def train(
     progress_fn: ProgressFn | None = None,
     eval_env: Env | None = None,
     resume: bool = False,
-) -> tuple[PPOPolicyParams, dict[str, float]]:
-    """Train PPO on ``env`` for ``config.num_iterations`` iterations.
+) -> tuple[Params, dict[str, float]]:
+    """Train PPO on ``env`` for ``config.num_iterations`` iterations (``mjxcath.algos`` learner contract).
 
     Args:
       env: the training env (unbatched contract; vmapped here over ``config.num_envs``).
       config: hyper-parameters; saved as ``<run_dir>/config.json``.
-      run_dir: where checkpoints, ``config.json`` and ``policy.npz`` go (None: nothing is written).
-      progress_fn: called ``(env_steps, metrics)`` after every iteration with ``train/*`` metrics (and
-        ``eval/*`` ones after an evaluation).
+      run_dir: where ``config.json``, ``checkpoints/`` and ``policy.npz`` go (None: nothing is written).
+      progress_fn: called ``(env_steps, metrics)`` after every iteration with ``train/*`` metrics, plus
+        ``eval/*`` ones after an evaluation.
       eval_env: env for the deterministic-policy evaluation (default ``env``).
       resume: continue from the newest checkpoint in ``run_dir`` if there is one; the result is identical to
         an uninterrupted run with the same config.
     Returns:
-      ``(params, metrics)``: the trained parameters and the last iteration's (and evaluation's) metrics.
+      ``(policy_params, metrics)``: params of ``networks.PolicyNetwork(config.policy_network, 2 * A)`` with
+      the observation normaliser folded in (``deterministic_policy_params``), so ``tanh(out[..., :A])`` on raw
+      observations is the deterministic action; and the last iteration's (and evaluation's) metrics.
     """
-    config.validate()
     eval_env = env if eval_env is None else eval_env
     optimizer = make_optimizer(config)
-    example_obs = jax.tree.map(lambda x: x, env.reset(jax.random.PRNGKey(0)).obs)
+    example_obs = _example_obs(env)
     networks = make_networks(env.observation_shape, env.action_size, config, example_obs)
     ts = init_train_state(env, networks, config, optimizer)
     checkpointer = None
     if run_dir is not None:
         checkpoint.save_config(run_dir, config, ALGO)
-        checkpointer = checkpoint.Checkpointer(run_dir)
+        checkpointer = checkpoint.Checkpointer(run_dir, max_to_keep=config.checkpoints_to_keep)
         if resume and checkpointer.latest_step() is not None:
             ts = checkpointer.restore(ts)
-    step_fn = make_train_iteration(env, networks, config, optimizer)
-    evaluator = _make_evaluator(eval_env, networks, config) if config.eval_every_steps > 0 else None
+    # distinct buffers for every leaf (init shares some zero arrays), so the state can be donated
+    ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t))(ts)
+    step_fn = make_train_iteration(env, networks, config, optimizer, donate=True)
+    evaluate = _make_evaluator(eval_env, networks, config)
     metrics: dict[str, float] = {}
     try:
         while int(ts.iteration) < config.num_iterations:
@@ -626,16 +649,37 @@ def train(
             after = int(ts.env_steps)
             metrics = algo_logging.to_floats(m)
             last = int(ts.iteration) >= config.num_iterations
-            if evaluator is not None and (_crossed(before, after, config.eval_every_steps) or last):
-                metrics.update(evaluator(policy_params_of(ts), after))
+            if _crossed(before, after, config.eval_every) or last:
+                metrics.update(evaluate(policy_params_of(ts), after))
             if progress_fn is not None:
                 progress_fn(after, metrics)
-            if checkpointer is not None and (_crossed(before, after, config.checkpoint_every_steps) or last):
+            if checkpointer is not None and (_crossed(before, after, config.checkpoint_every) or last):
                 checkpointer.save(after, ts)
     finally:
         if checkpointer is not None:
             checkpointer.close()
     params = policy_params_of(ts)
     if run_dir is not None:
-        export_ppo_policy(run_dir, config, params, env.action_size, example_obs)
-    return params, metrics
+        export_ppo_policy(os.path.join(run_dir, "policy.npz"), config, params, env.action_size, example_obs)
+    return deterministic_policy_params(config, params, example_obs), metrics
+
+
+def _example_obs(env: Env) -> Observation:
+    """One unbatched observation of ``env`` (numpy), fixing leaf shapes and dtypes."""
+    return jax.tree.map(np.asarray, env.reset(jax.random.PRNGKey(0)).obs)
+
+
+def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[NetworkConfig, Params, int]:
+    """``(network_config, policy_params, output_size)`` of checkpoint ``step`` (default newest).
+
+    ``policy_params`` are ``deterministic_policy_params`` (normaliser folded in) of a
+    ``networks.PolicyNetwork(network_config, output_size)``; ``output_size = 2 * env.action_size``.
+    """
+    _, config = checkpoint.load_config(run_dir, PPOConfig)
+    assert isinstance(config, PPOConfig)
+    example_obs = _example_obs(env)
+    networks = make_networks(env.observation_shape, env.action_size, config, example_obs)
+    abstract = jax.eval_shape(lambda: init_train_state(env, networks, config, make_optimizer(config)))
+    ts = checkpoint.restore_checkpoint(run_dir, abstract, step)
+    params = deterministic_policy_params(config, policy_params_of(ts), example_obs)
+    return config.policy_network, params, 2 * env.action_size

@@ -129,7 +129,8 @@ class CatheterNavigation(Env):
             kwargs = dict(naconmax=phys.naconmax_per_env * config.num_envs, njmax=phys.njmax)
         self._data0 = mjx.make_data(m, impl=self.impl, **kwargs)
         self._target = jnp.asarray(m.site_pos[self.scene.target_sites[self.target_name]], jnp.float32)
-        self._mount0 = jnp.asarray(m.body_pos[m.body_mocapid.tolist().index(self.scene.mount_mocap)])
+        self._mount_body = m.body_mocapid.tolist().index(self.scene.mount_mocap)
+        self._mount0 = jnp.asarray(m.body_pos[self._mount_body])
         self._wall_lo = int(self.scene.wall_geoms[0]) if len(self.scene.wall_geoms) else -1
         self._wall_hi = int(self.scene.wall_geoms[-1]) + 1 if len(self.scene.wall_geoms) else -1
         self._renderer = None
@@ -196,8 +197,10 @@ class CatheterNavigation(Env):
         action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
         d = state.data.replace(ctrl=action.astype(state.data.ctrl.dtype))
 
+        mx = self._model_for(d)
+
         def substep(d, _):
-            return mjx.step(self.mjx_model, d), None
+            return mjx.step(mx, d), None
 
         d, _ = jax.lax.scan(substep, d, None, length=self.scene.physics.substeps)
 
@@ -256,7 +259,19 @@ class CatheterNavigation(Env):
         radius = self.config.insertion_noise * jax.random.uniform(k_rad) ** (1.0 / 3.0)
         mocap_pos = self._data0.mocap_pos.at[self.scene.mount_mocap].set(self._mount0 + radius * direction)
         d = self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
-        return mjx.forward(self.mjx_model, d)
+        return mjx.forward(self._model_for(d), d)
+
+    def _model_for(self, d):
+        """The MJX model for this env's insertion point.
+
+        MuJoCo C and MJX-warp move the children of a mocap body with ``mocap_pos``; MJX ``impl="jax"`` only moves
+        the mocap body itself, so there the mount's ``body_pos`` model field is set per env (a batched model leaf
+        under vmap).
+        """
+        if self.impl != "jax":
+            return self.mjx_model
+        pos = d.mocap_pos[self.scene.mount_mocap].astype(self.mjx_model.body_pos.dtype)
+        return self.mjx_model.replace(body_pos=self.mjx_model.body_pos.at[self._mount_body].set(pos))
 
     def state_observation(self, d) -> jax.Array:
         """State vector: qpos, qvel, head position, target position (float32)."""

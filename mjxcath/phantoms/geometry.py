@@ -378,3 +378,31 @@ def wall_midsurface_samples(
         others = [v for k, v in segments.items() if k != name]
         out.append(x[_outside_all(x, others, stave_radius)])
     return np.concatenate(out)
+
+
+def distance_to_capsules_near(
+    x: np.ndarray, ends: np.ndarray, radius: np.ndarray | float, cutoff: float
+) -> np.ndarray:
+    """Like ``distance_to_capsules``, but only exact below ``cutoff``: (Q,) distances, ``cutoff`` where larger.
+
+    Uses a k-d tree over the capsule centres, so it scales to ~1e5 query points and thousands of capsules.
+    """
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(x, float)
+    rad = np.broadcast_to(np.asarray(radius, float), (len(ends),))
+    centre = ends.mean(axis=1)
+    reach = 0.5 * np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1).max() + rad.max() + cutoff
+    cand = cKDTree(centre).query_ball_point(x, reach)
+    counts = np.array([len(c) for c in cand])
+    out = np.full(len(x), cutoff)
+    if counts.sum() == 0:
+        return out
+    qi = np.repeat(np.arange(len(x)), counts)
+    si = np.concatenate([np.asarray(c, dtype=np.int64) for c in cand if c])
+    a, ab = ends[si, 0], ends[si, 1] - ends[si, 0]
+    d = x[qi] - a
+    t = np.clip(np.sum(d * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
+    dist = np.linalg.norm(d - t[:, None] * ab, axis=1) - rad[si]
+    np.minimum.at(out, qi, dist)
+    return np.minimum(out, cutoff)

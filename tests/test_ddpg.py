@@ -1,0 +1,362 @@
+"""DDPG tests: losses against hand-computed numbers, truncation/termination bootstrapping, learning on probe
+envs, determinism, compact-pixel training, SIGKILL + resume, and the CLI scripts."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxcath.algos import acting, replay
+from mjxcath.algos.checkpoint import latest_checkpoint, restore_checkpoint
+from mjxcath.algos.ddpg import DDPGConfig, Learner, compute_actor_loss, compute_critic_loss, polyak, train
+from mjxcath.algos.networks import NetworkConfig
+from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, PointMassEnv
+from mjxcath.numpy_policy import NumpyPolicy
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = NetworkConfig(hidden=(16, 16))
+
+
+def _tiny(**kw: object) -> DDPGConfig:
+    """A config that trains in a few seconds on CPU (4 envs x 2 steps per iteration)."""
+    base = dict(
+        num_envs=4,
+        unroll_length=2,
+        total_steps=96,
+        batch_size=32,
+        replay_size=80,
+        warmup_steps=16,
+        learning_starts=16,
+        updates_per_iteration=2,
+        log_every=8,
+        eval_every=0,
+        eval_episodes=4,
+        eval_max_steps=12,
+        checkpoint_every=16,
+        actor_network=SMALL,
+        critic_network=SMALL,
+    )
+    base.update(kw)
+    return DDPGConfig(**base)  # type: ignore[arg-type]
+
+
+# ---- losses ----
+
+
+def test_critic_loss_hand_computed() -> None:
+    q_fn = lambda p, o, a: p["w"] * o[:, 0] + a[:, 0]
+    params = {"w": jnp.float32(2.0)}
+    obs, action = jnp.array([[1.0], [2.0]]), jnp.array([[0.5], [-1.0]])
+    ret, discount, next_q = jnp.array([1.0, 0.0]), jnp.array([0.9, 0.0]), jnp.array([2.0, 5.0])
+    # Q = [2.5, 3.0], y = [1 + 0.9 * 2, 0 + 0 * 5] = [2.8, 0]
+    loss, aux = compute_critic_loss(params, obs, action, ret, discount, next_q, q_fn)
+    np.testing.assert_allclose(float(loss), (0.3**2 + 3.0**2) / 2, rtol=1e-6)
+    np.testing.assert_allclose([float(aux["q"]), float(aux["target_q"])], [2.75, 1.4], rtol=1e-6)
+    # dL/dw = mean(2 (Q - y) o) = (2 * -0.3 * 1 + 2 * 3 * 2) / 2
+    grad = jax.grad(lambda p: compute_critic_loss(p, obs, action, ret, discount, next_q, q_fn)[0])(params)
+    np.testing.assert_allclose(float(grad["w"]), 5.7, rtol=1e-6)
+    # the target is not differentiated, even when next_q depends on the params: with next_q = w * [2, 5],
+    # y = [4.6, 0], dL/dw = (2 * -2.1 * 1 + 2 * 3 * 2) / 2 = 3.9 (7.68 if the gradient went through y)
+    g2 = jax.grad(lambda p: compute_critic_loss(p, obs, action, ret, discount, p["w"] * next_q, q_fn)[0])(
+        params
+    )
+    np.testing.assert_allclose(float(g2["w"]), 3.9, rtol=1e-6)
+
+
+def test_actor_loss_hand_computed() -> None:
+    policy_fn = lambda p, o: p["k"] * o
+    q_fn = lambda p, o, a: -jnp.sum((a - p["c"]) ** 2, axis=-1)
+    actor, critic = {"k": jnp.float32(0.5)}, {"c": jnp.float32(1.0)}
+    obs = jnp.array([[1.0], [3.0]])  # a = [0.5, 1.5], Q = [-0.25, -0.25]
+    loss = compute_actor_loss(actor, critic, obs, policy_fn, q_fn)
+    np.testing.assert_allclose(float(loss), 0.25, rtol=1e-6)
+    # dL/dk = -mean(-2 (a - c) o) = -mean([1, -3]) = 1
+    grad = jax.grad(compute_actor_loss)(actor, critic, obs, policy_fn, q_fn)
+    np.testing.assert_allclose(float(grad["k"]), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(float(polyak(jnp.float32(1.0), jnp.float32(3.0), 0.25)), 1.5)
+
+
+def test_bootstrap_on_truncation_not_termination() -> None:
+    """Transitions from a real unroll: truncation keeps the discount and the pre-reset obs; termination zeroes
+    the discount. n-step samples are checked against a plain Python loop over the unroll."""
+    env = PointMassEnv(episode_length=3, speed=0.5)
+    e, t_len, gamma, n = 6, 8, 0.9, 2
+    state = acting.batched_reset(env, jax.random.PRNGKey(0), e)
+    moving = (jnp.arange(e) >= 3)[:, None]  # envs 0-2 idle (time out), 3-5 go to the goal (terminate)
+
+    def policy(
+        t: jax.Array, obs: jax.Array, key: jax.Array
+    ) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
+        action = jnp.clip((obs[:, 2:] - obs[:, :2]) / 0.5, -1.0, 1.0) * moving
+        return action, t + 1, {"id": (100 * t + jnp.arange(e)).astype(jnp.float32)}
+
+    codec = acting.make_obs_codec(env, False)
+    stats = acting.init_episode_stats(state)
+    run = jax.jit(
+        lambda s: acting.unroll(env, codec, policy, s, jnp.int32(0), stats, jax.random.PRNGKey(1), t_len)
+    )
+    traj = run(state)[3]
+    tr = jax.tree.map(np.asarray, traj)
+    trunc_steps = np.argwhere(tr.done * (1 - tr.terminated))
+    assert len(trunc_steps) > 0 and tr.terminated.sum() > 0
+    for t, i in trunc_steps:
+        # next_obs is the ended episode's last obs (idle: the obs before the step), not the reset obs
+        np.testing.assert_array_equal(tr.next_obs[t, i], tr.obs[t, i])
+        if t + 1 < t_len:
+            assert not np.array_equal(tr.next_obs[t, i], tr.obs[t + 1, i])
+    buf = replay.replay_insert(replay.replay_init(jax.tree.map(lambda x: x[0], traj), t_len), traj)
+    batch, ret, disc = jax.jit(replay.replay_sample_nstep, static_argnums=(2, 3, 4))(
+        buf, jax.random.PRNGKey(2), 200, n, gamma
+    )
+    checked_term = checked_trunc = 0
+    for k, ident in enumerate(np.asarray(batch.extras["id"]).astype(int)):
+        t, i = ident // 100, ident % 100
+        want_r, m = 0.0, 0
+        for j in range(n):
+            want_r += gamma**j * tr.reward[t + j, i]
+            m = j
+            if tr.done[t + j, i]:
+                break
+        want_d = 0.0 if tr.terminated[t + m, i] else gamma ** (m + 1)
+        checked_term += int(tr.terminated[t + m, i] > 0)
+        checked_trunc += int(tr.done[t + m, i] > 0 and tr.terminated[t + m, i] == 0)
+        np.testing.assert_allclose([float(ret[k]), float(disc[k])], [want_r, want_d], rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(batch.next_obs[k]), tr.next_obs[t + m, i])
+    assert checked_term > 0 and checked_trunc > 0
+
+
+# ---- learning ----
+
+
+def test_ddpg_solves_bandit() -> None:
+    """Reaches the known optimum a*(c) = 0.5 c + (0.3, -0.2) of the 1-step contextual bandit."""
+    env = BanditEnv()
+    net = NetworkConfig(hidden=(64, 64))
+    e, iters = 16, 600
+    cfg = DDPGConfig(
+        num_envs=e,
+        total_steps=e * iters,
+        batch_size=128,
+        replay_size=e * 200,
+        warmup_steps=e * 10,
+        learning_starts=e * 10,
+        gamma=0.0,
+        noise_std=0.3,
+        tau=0.05,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        log_every=e * iters,
+        eval_every=0,
+        eval_episodes=256,
+        eval_max_steps=1,
+        checkpoint_every=0,
+        actor_network=net,
+        critic_network=net,
+    )
+    params, metrics = train(env, cfg)
+    learner = Learner.create(env, cfg)
+    grid = jnp.stack(jnp.meshgrid(jnp.linspace(-1, 1, 9), jnp.linspace(-1, 1, 9)), -1).reshape(-1, 2)
+    err = jnp.linalg.norm(learner.policy_apply(params, grid) - env.optimal_action(grid), axis=-1)
+    assert float(err.mean()) < 0.15, float(err.mean())
+    assert metrics["eval/distance"] < 0.15 and metrics["eval/episode_reward"] > -0.03
+
+
+@pytest.mark.slow
+def test_ddpg_solves_pointmass() -> None:
+    """Point-mass reaching with the paper-like reward: success in most evaluation episodes."""
+    env = PointMassEnv()
+    net = NetworkConfig(hidden=(64, 64))
+    e, iters = 16, 1500
+    cfg = DDPGConfig(
+        num_envs=e,
+        total_steps=e * iters,
+        batch_size=256,
+        replay_size=e * 2000,
+        warmup_steps=e * 50,
+        learning_starts=e * 50,
+        gamma=0.95,
+        n_step=3,
+        noise_std=0.3,
+        tau=0.01,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        log_every=e * 500,
+        eval_every=0,
+        eval_episodes=64,
+        eval_max_steps=30,
+        checkpoint_every=0,
+        actor_network=net,
+        critic_network=net,
+    )
+    _, metrics = train(env, cfg)
+    assert metrics["eval/success_rate"] >= 0.9, metrics
+
+
+def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
+    cfg = _tiny(noise_type="ou", noise_std=0.5, noise_std_max=1.0, n_step=3, shared_encoder=True)
+    env = PointMassEnv(episode_length=10)
+    p1, m1 = train(env, cfg)
+    p2, m2 = train(env, cfg)
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), p1, p2)
+    assert m1["train/critic_loss"] == m2["train/critic_loss"] and np.isfinite(m1["train/critic_loss"])
+    p3, _ = train(env, dataclasses.replace(cfg, seed=1))
+    assert not np.array_equal(
+        np.asarray(p1["params"]["head"]["kernel"]), np.asarray(p3["params"]["head"]["kernel"])
+    )
+    shapes = jax.eval_shape(Learner.create(env, cfg).init, jax.random.PRNGKey(0))
+    assert "encoder" not in shapes.actor_params["params"]
+
+
+def test_compact_pixel_training_and_export(tmp_path: os.PathLike) -> None:
+    """DDPG from images with render-state replay; the exported policy.npz reproduces the JAX actor."""
+    env = ImageProbeEnv(size=36, episode_length=8)
+    cnn = NetworkConfig(cnn_channels=(8, 8, 8), cnn_dense=16, hidden=(16,))
+    cfg = _tiny(actor_network=cnn, critic_network=cnn, total_steps=48, checkpoint_every=0, eval_max_steps=8)
+    learner = Learner.create(env, cfg)
+    ts = jax.eval_shape(learner.init, jax.random.PRNGKey(0))
+    assert learner.codec.compact and ts.buffer.data.obs.dtype == jnp.float16
+    assert (
+        replay.nbytes_per_transition(ts.buffer) < 100
+    )  # 2 x float16 (2,) obs instead of 2 x 1296-byte images
+    params, metrics = train(env, cfg, run_dir=str(tmp_path))
+    assert np.isfinite(metrics["train/critic_loss"]) and metrics["train/updates"] > 0
+    obs = jax.random.randint(jax.random.PRNGKey(5), (6, 36, 36, 1), 0, 256).astype(jnp.uint8)
+    want = np.asarray(learner.policy_apply(params, obs))
+    np.testing.assert_allclose(
+        NumpyPolicy(os.path.join(str(tmp_path), "policy.npz"))(np.asarray(obs)), want, atol=1e-5
+    )
+
+
+# ---- resume after SIGKILL ----
+
+_CHILD = r"""
+import json, sys, time
+from mjxcath.algos.ddpg import DDPGConfig, train
+from mjxcath.algos.checkpoint import config_from_dict
+from mjxcath.envs.probes import PointMassEnv
+run_dir, resume, pause = sys.argv[1], sys.argv[2] == "1", float(sys.argv[3])
+cfg = config_from_dict(DDPGConfig, json.loads(sys.argv[4]))
+train(PointMassEnv(episode_length=10), cfg, run_dir=run_dir, resume=resume,
+      progress_fn=lambda step, metrics: time.sleep(pause))
+"""
+
+
+def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig) -> subprocess.Popen:
+    args = [
+        sys.executable,
+        "-c",
+        _CHILD,
+        run_dir,
+        "1" if resume else "0",
+        str(pause),
+        json.dumps(dataclasses.asdict(cfg)),
+    ]
+    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None:
+    cfg = _tiny(noise_type="ou", n_step=2)
+    killed, straight = os.path.join(str(tmp_path), "killed"), os.path.join(str(tmp_path), "straight")
+    ref = _child(straight, False, 0.0, cfg)
+    victim = _child(killed, False, 1.0, cfg)  # sleeps 1 s per log, i.e. per iteration: time to kill it
+    deadline = time.time() + 240
+    while latest_checkpoint(killed) is None:
+        assert victim.poll() is None, victim.communicate()[0].decode()[-3000:]
+        assert time.time() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+    assert victim.poll() is None, "the run finished before it could be killed"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    first = latest_checkpoint(killed)
+    assert first is not None and first < cfg.num_iterations * cfg.steps_per_iteration
+    resumed = _child(killed, True, 0.0, cfg)
+    for proc in (ref, resumed):
+        out = proc.communicate(timeout=240)[0].decode()
+        assert proc.returncode == 0, out[-3000:]
+    final = cfg.num_iterations * cfg.steps_per_iteration
+    assert latest_checkpoint(killed) == latest_checkpoint(straight) == final
+    env = PointMassEnv(episode_length=10)
+    abstract = jax.eval_shape(Learner.create(env, cfg).init, jax.random.PRNGKey(cfg.seed))
+    a, b = restore_checkpoint(killed, abstract), restore_checkpoint(straight, abstract)
+    assert int(a.iteration) == int(b.iteration) == cfg.num_iterations
+    for field in (
+        "actor_params",
+        "critic_params",
+        "target_actor_params",
+        "target_critic_params",
+        "buffer",
+        "noise",
+    ):
+        jax.tree.map(
+            lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)),
+            getattr(a, field),
+            getattr(b, field),
+        )
+    with open(os.path.join(killed, "config.json")) as f:
+        assert json.load(f)["config"]["n_step"] == 2
+
+
+# ---- scripts ----
+
+
+def _load_script(name: str) -> object:
+    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "scripts", f"{name}.py"))
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
+    train_mjx, export = _load_script("train_mjx"), _load_script("export_policy")
+    runs = str(tmp_path)
+    argv = ["--env", "bandit", "--runs-dir", runs, "--name", "b", "--total-steps", "64", "--no-progress-bar"]
+    argv += [
+        "--log-every",
+        "16",
+        "--checkpoint-every",
+        "32",
+        "--warmup-steps",
+        "16",
+        "--learning-starts",
+        "16",
+    ]
+    argv += [
+        "--batch-size",
+        "16",
+        "--replay-size",
+        "256",
+        "--gamma",
+        "0",
+        "--eval-max-steps",
+        "1",
+        "--actor-network.hidden",
+        "8",
+        "8",
+    ]
+    assert train_mjx.main(argv) == 0
+    run = os.path.join(runs, "b")
+    saved = json.load(open(os.path.join(run, "config.json")))
+    assert saved["algo"] == "ddpg" and saved["config"]["actor_network"]["hidden"] == [8, 8]
+    assert saved["config"]["num_envs"] == 8 and latest_checkpoint(run) == 64  # CPU default: few envs
+    for name in ("progress.csv", "policy.npz", "run_args.json", "tb"):
+        assert os.path.exists(os.path.join(run, name)), name
+    assert train_mjx.main(["--resume", run, "--no-progress-bar"]) == 0  # already complete: nothing to do
+    assert export.main([run, "--out", os.path.join(runs, "p.npz"), "--check"]) == 0
+    np.testing.assert_array_equal(
+        np.load(os.path.join(runs, "p.npz"))["p/head/kernel"],
+        np.load(os.path.join(run, "policy.npz"))["p/head/kernel"],
+    )

@@ -1,0 +1,125 @@
+"""Navigation env behaviour on a tiny catheter with impl="jax": shapes, resets, termination, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import tiny_jax_env
+
+B = 3
+
+
+@pytest.fixture(scope="module")
+def env():
+    return tiny_jax_env(max_episode_steps=4, num_envs=B)
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    traces = {"step": 0}
+
+    def counted_step(s, a):
+        traces["step"] += 1  # runs once per trace, never per call
+        return jax.vmap(env.step)(s, a)
+
+    return jax.jit(jax.vmap(env.reset)), jax.jit(counted_step), traces
+
+
+def test_reset_is_deterministic_and_perturbs_insertion(env, fns):
+    reset, _, _ = fns
+    keys = jax.random.split(jax.random.PRNGKey(0), B)
+    s1, s2 = reset(keys), reset(keys)
+    np.testing.assert_array_equal(s1.data.mocap_pos, s2.data.mocap_pos)
+    mount = np.asarray(env.mj_model.body_pos[env.mj_model.body_mocapid >= 0][0])
+    disp = np.linalg.norm(np.asarray(s1.data.mocap_pos[:, 0]) - mount, axis=1)
+    assert np.all(disp <= 1e-3 + 1e-7) and np.all(disp > 0)
+    assert len({tuple(np.round(p, 9)) for p in np.asarray(s1.data.mocap_pos[:, 0])}) == B
+    # head sits at the displaced insertion point, straight wire
+    head = np.asarray(s1.data.site_xpos[:, env.scene.head_site])
+    np.testing.assert_allclose(head - env.scene.phantom.insertion_pos, np.asarray(s1.data.mocap_pos[:, 0]) - mount, atol=1e-6)
+    assert s1.obs.shape == (B, env.state_obs_size) and s1.obs.dtype == jnp.float32
+    assert np.all(np.asarray(s1.done) == 0) and np.all(np.asarray(s1.info["steps"]) == 0)
+
+
+def test_step_truncates_and_autoresets_without_retracing(env, fns):
+    reset, step, traces = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(1), B))
+    a = jnp.tile(jnp.array([0.5, 0.2], jnp.float32), (B, 1))
+    dones, truncs, steps = [], [], []
+    for _ in range(9):
+        s = step(s, a)
+        dones.append(np.asarray(s.done))
+        truncs.append(np.asarray(s.info["truncation"]))
+        steps.append(np.asarray(s.info["steps"]))
+    assert traces["step"] == 1, "step was retraced"
+    dones, truncs, steps = map(np.array, (dones, truncs, steps))
+    np.testing.assert_array_equal(dones[:, 0], [0, 0, 0, 1, 0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(truncs, dones)  # no success possible in 4 steps: every end is a time-out
+    np.testing.assert_array_equal(steps[:, 0], [1, 2, 3, 0, 1, 2, 3, 0, 1])
+    # the reward is eq. (1): minus the head-target distance
+    np.testing.assert_allclose(np.asarray(s.reward), -np.asarray(s.metrics["distance"]), rtol=1e-6)
+    assert np.all(np.isfinite(np.asarray(s.obs)))
+
+
+def test_autoreset_restores_initial_state(env, fns):
+    reset, step, _ = fns
+    s0 = reset(jax.random.split(jax.random.PRNGKey(2), B))
+    s = s0
+    for _ in range(4):
+        s = step(s, jnp.ones((B, 2), jnp.float32))
+    assert np.all(np.asarray(s.done) == 1)
+    np.testing.assert_allclose(np.asarray(s.data.qpos), 0.0, atol=1e-7)  # new episode: straight, slider at 0
+    # final_obs is the last observation of the ended episode (slider pushed in), not the reset one
+    assert np.all(np.asarray(s.info["final_obs"])[:, 0] > 0.01)
+    assert np.all(np.asarray(s.obs)[:, 0] == 0.0)
+
+
+def test_nan_action_replaced_and_counted(env, fns):
+    reset, step, _ = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(3), B))
+    a = jnp.array([[jnp.nan, 0.0], [0.3, jnp.inf], [0.3, 0.0]], jnp.float32)
+    s = step(s, a)
+    np.testing.assert_array_equal(np.asarray(s.metrics["nan_actions"]), [1, 1, 0])
+    assert np.all(np.isfinite(np.asarray(s.data.qpos)))
+    assert float(s.data.ctrl[0, 0]) == 0.0 and float(s.data.ctrl[1, 1]) == 0.0
+
+
+def test_diverged_env_is_reset_without_touching_others(env, fns):
+    reset, step, _ = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(4), B))
+    a = jnp.tile(jnp.array([0.5, 0.5], jnp.float32), (B, 1))
+    s = step(s, a)
+    clean = step(s, a)
+    poisoned = s.replace(data=s.data.replace(qvel=s.data.qvel.at[1].set(jnp.nan)))
+    out = step(poisoned, a)
+    np.testing.assert_array_equal(np.asarray(out.metrics["diverged"]), [0, 1, 0])
+    np.testing.assert_array_equal(np.asarray(out.done), [0, 1, 0])
+    assert float(out.info["terminated"][1]) == 1 and float(out.info["truncation"][1]) == 0
+    for leaf in jax.tree.leaves((out.data.qpos, out.data.qvel, out.obs, out.reward, out.info["final_obs"])):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    np.testing.assert_allclose(np.asarray(out.data.qpos[1]), 0.0, atol=1e-7)  # reset
+    for i in (0, 2):  # the other envs are bit-identical to the clean step
+        np.testing.assert_array_equal(np.asarray(out.data.qpos[i]), np.asarray(clean.data.qpos[i]))
+        np.testing.assert_array_equal(np.asarray(out.obs[i]), np.asarray(clean.obs[i]))
+
+
+@pytest.mark.parametrize(
+    "action, err, match",
+    [
+        (np.zeros(3, np.float32), ValueError, r"shape \(2,\)"),
+        (np.zeros((4, 2), np.float32), ValueError, r"shape \(2,\)"),
+        (np.zeros(2, np.int32), TypeError, "floating-point"),
+    ],
+)
+def test_bad_action_raises_clear_error(env, action, err, match):
+    s = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(err, match=match):
+        env.step(s, action)
+
+
+def test_success_terminates_with_bonus():
+    env = tiny_jax_env(delta=1.0)  # every head position is within 1 m of the target
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    s = jax.jit(env.step)(s, jnp.zeros(2, jnp.float32))
+    assert float(s.reward) == 10.0 and float(s.done) == 1 and float(s.info["terminated"]) == 1
+    assert float(s.info["truncation"]) == 0 and float(s.metrics["success"]) == 1
