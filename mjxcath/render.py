@@ -1,28 +1,29 @@
 """Top-view greyscale image observation in pure JAX, pixel-compatible with MuJoCo's renderer.
 
-The image is what a pinhole camera of the MjModel (by default ``top_camera``) sees: the vessel lumen (light) on
-darker surroundings, like a contrast fluoroscopy, with the catheter drawn dark on top and an optional target
-marker. The vessel is static, so its silhouette is rasterised once (numpy) into a background image; only the
-catheter is drawn every step, from its capsules.
+The image is what a pinhole camera of the MjModel (by default ``top_camera``) sees: the vessel lumen (light)
+on darker surroundings, like a contrast fluoroscopy, with the catheter drawn dark on top and an optional
+target marker. The vessel is static, so its silhouette is rasterised once (numpy) into a background image;
+only the catheter is drawn every step, from its capsules.
 
-Geometry (exact, the same rule as OpenGL rasterisation): a pixel belongs to a capsule iff the ray through the pixel
-centre passes within the capsule radius of the capsule's axis segment. For a unit ray direction ``d`` from the
-camera centre ``o`` and the segment ``a + s (b - a)``, the ray-to-point distance is ``|(p - o) x d|``, a quadratic
-in ``s``: ``|u + s w|`` with ``u = (a - o) x d`` and ``w = (b - a) x d``, minimised at
-``s* = clip(-u.w / w.w, 0, 1)``. This is the exact silhouette of the sphere-swept segment under perspective (no
-approximation of the projected ellipses). A pixel lands where MuJoCo puts it: the camera's vertical ``fovy``, square
-pixels, pixel centres at half-integers, row 0 at the top.
+Geometry (exact, the same rule as OpenGL rasterisation): a pixel belongs to a capsule iff the ray through the
+pixel centre passes within the capsule radius of the capsule's axis segment. For a unit ray direction ``d``
+from the camera centre ``o`` and the segment ``a + s (b - a)``, the ray-to-point distance is ``|(p - o) x
+d|``, a quadratic in ``s``: ``|u + s w|`` with ``u = (a - o) x d`` and ``w = (b - a) x d``, minimised at ``s*
+= clip(-u.w / w.w, 0, 1)``. This is the exact silhouette of the sphere-swept segment under perspective (no
+approximation of the projected ellipses). A pixel lands where MuJoCo puts it: the camera's vertical ``fovy``,
+square pixels, pixel centres at half-integers, row 0 at the top.
 
-Cost: rather than evaluating every (pixel, capsule) pair (16384 x 84 per 128x128 image), each capsule is evaluated
-only on a small fixed ``P x P`` pixel patch around its projected centre, and patches are merged into the image with
-one scatter-max. ``P`` is derived once from the capsule size, the camera focal length and the nearest depth the
-catheter can reach (the phantom's nearest vertex), so the patch always holds the whole capsule (with the
-antialiasing ramp): the result equals the dense evaluation (``method="dense"``, kept as the reference). For the
-CathSim-sized wire at 128x128 ``P = 7``: 84 x 49 = 4116 evaluations per image instead of 1.38 million.
+Cost: rather than evaluating every (pixel, capsule) pair (16384 x 84 per 128x128 image), each capsule is
+evaluated only on a small fixed ``P x P`` pixel patch around its projected centre, and patches are merged into
+the image with one scatter-max. ``P`` is derived once from the capsule size, the camera focal length and the
+nearest depth the catheter can reach (the phantom's nearest vertex), so the patch always holds the whole
+capsule (with the antialiasing ramp): the result equals the dense evaluation (``method="dense"``, kept as the
+reference). For the CathSim-sized wire at 128x128 ``P = 7``: 84 x 49 = 4116 evaluations per image instead of
+1.38 million.
 
-Two stages, so a replay buffer can keep a compact state and re-render later:
-``render_state(geom_xpos, geom_xmat) -> float16 (n_caps, 6)`` (capsule endpoints relative to a point in front of
-the camera) and ``draw(render_state, target_pos) -> uint8 (H, W)``. Both are pure, jittable and vmappable.
+Two stages, so a replay buffer can keep a compact state and re-render later: ``render_state(geom_xpos,
+geom_xmat) -> float16 (n_caps, 6)`` (capsule endpoints relative to a point in front of the camera) and
+``draw(render_state, target_pos) -> uint8 (H, W)``. Both are pure, jittable and vmappable.
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ class RenderConfig:
     target_radius_px: float = 1.5
     """Radius of the target marker disc in pixels (drawn only when ``draw`` gets a target position)."""
     antialias: bool = True
-    """Blend catheter edges over one pixel (distance ramp). The hard mask (``coverage > 0.5``) is unchanged."""
+    """Blend catheter edges over one pixel (distance ramp); the mask ``coverage > 0.5`` is unchanged."""
     min_radius_px: float = 0.0
     """Draw the catheter at least this thick (radius, pixels); 0 keeps the physical radius."""
     background_supersample: int = 3
@@ -73,7 +74,7 @@ class RenderConfig:
     min_depth: float | None = None
     """Nearest camera depth (m) the catheter can reach, sizing the patches; None: from the phantom mesh."""
     method: Literal["patch", "dense"] = "patch"
-    """``patch``: per-capsule pixel patches + scatter-max (fast); ``dense``: every pixel x capsule (reference)."""
+    """``patch``: per-capsule pixel patches + scatter-max (fast); ``dense``: every pixel (reference)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +83,8 @@ class PinholeCamera:
 
     Attributes:
       pos: (3,) camera centre in world coordinates.
-      mat: (3, 3) camera-to-world rotation; columns are the camera's x (image right), y (image up), z (backwards).
+      mat: (3, 3) camera-to-world rotation; columns are the camera's x (image right), y (image up), z
+        (backwards).
       focal: focal length in pixels (same for both axes; MuJoCo pixels are square).
       width: image width in pixels.
       height: image height in pixels.
@@ -96,7 +98,8 @@ class PinholeCamera:
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, camera: str, width: int, height: int) -> PinholeCamera:
-        """The camera's pose at ``qpos0`` (forward kinematics), and its focal length from ``fovy`` and ``height``."""
+        """The camera's pose at ``qpos0`` (forward kinematics), and its focal length from ``fovy`` and
+        ``height``."""
         cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if cam_id < 0:
             raise ValueError(f"model has no camera named {camera!r}")
@@ -124,7 +127,8 @@ class PinholeCamera:
         return (np.asarray(points, np.float64) - self.pos) @ self.mat
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World points (..., 3) -> pixel coordinates (..., 2) as (column, row) and depth (...,) along the view axis.
+        """World points (..., 3) -> pixel coordinates (..., 2) as (column, row) and depth (...,) along the
+        view axis.
 
         Continuous coordinates: the pixel ``[i, j]`` (row i from the top, column j) covers
         ``j <= column < j + 1`` and ``i <= row < i + 1``; its centre is at ``(j + 0.5, i + 0.5)``.
@@ -150,7 +154,8 @@ def _capsule_alpha(
     Args:
       a_c, b_c: (..., 3) capsule axis endpoints in the camera frame.
       radius: (...,) capsule radii (m).
-      ray: (..., 3) unnormalised ray directions in the camera frame, ``((col - W/2) / f, (H/2 - row) / f, -1)``.
+      ray: (..., 3) unnormalised ray directions in the camera frame, ``((col - W/2) / f, (H/2 - row) / f,
+        -1)``.
       focal: focal length in pixels.
       antialias: linear ramp over one pixel across the edge, else a hard 0/1 mask.
       min_radius_px: lower bound on the drawn radius in pixels.
@@ -403,7 +408,7 @@ class TopViewRenderer:
         return pc[:, 0], pc[:, 1]
 
     def coverage(self, render_state: jax.Array) -> jax.Array:
-        """Catheter coverage (H, W) float32 in [0, 1] from a render state (n_caps, 6); ``> 0.5`` is the mask."""
+        """Catheter coverage (H, W) float32 in [0, 1] of a render state (n_caps, 6); mask: ``> 0.5``."""
         cfg = self.config
         h, w = cfg.height, cfg.width
         f = self.camera.focal
@@ -450,7 +455,7 @@ class TopViewRenderer:
         return img.reshape(h, w)
 
     def target_coverage(self, target_pos: jax.Array) -> jax.Array:
-        """Coverage (H, W) float32 of the target marker: a disc of ``target_radius_px`` around its projection."""
+        """Coverage (H, W) float32 of the target marker, a disc of ``target_radius_px`` around it."""
         cfg = self.config
         uv, depth = self.project(target_pos)
         cols = jnp.arange(cfg.width, dtype=jnp.float32) + 0.5
@@ -494,14 +499,15 @@ def init_stack(frame: jax.Array, num_frames: int) -> jax.Array:
 
 
 def stack_frames(prev_stack: jax.Array, new_frame: jax.Array) -> jax.Array:
-    """Push ``new_frame`` (..., H, W) into ``prev_stack`` (..., H, W, K): oldest dropped, newest last (channel K-1)."""
+    """Push ``new_frame`` (..., H, W) into ``prev_stack`` (..., H, W, K): oldest dropped, newest last (channel
+    K-1)."""
     return jnp.concatenate([prev_stack[..., 1:], new_frame[..., None].astype(prev_stack.dtype)], axis=-1)
 
 
 def _random_poses(
     renderer: TopViewRenderer, base_xpos: np.ndarray, base_xmat: np.ndarray, batch: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Batched (batch, ngeom, 3) positions and (batch, ngeom, 3, 3) orientations jittered around a base pose."""
+    """(batch, ngeom, 3) positions and (batch, ngeom, 3, 3) orientations jittered around a base pose."""
     rng = np.random.default_rng(seed)
     xpos = base_xpos[None] + rng.uniform(-0.005, 0.005, (batch, *base_xpos.shape))
     axis = rng.normal(size=(batch, base_xpos.shape[0], 3))
@@ -529,8 +535,10 @@ def benchmark_render(
     given) with every capsule jittered by +-5 mm and randomly oriented (the cost does not depend on the pose).
 
     Returns:
-      dict with ``images_per_s``, ``ms_per_batch`` (render_state + draw), ``draw_ms_per_batch`` (draw only, from
-      stored render states), ``compile_s`` (first call, both functions), ``batch``, ``method``, ``patch_size``,
+      dict with ``images_per_s``, ``ms_per_batch`` (render_state + draw), ``draw_ms_per_batch`` (draw only,
+      from
+      stored render states), ``compile_s`` (first call, both functions), ``batch``, ``method``,
+      ``patch_size``,
       ``device``.
     """
     n = int(np.max(renderer.geom_ids)) + 1

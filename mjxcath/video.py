@@ -1,8 +1,8 @@
 """Episode videos and filmstrips from greyscale (or RGB) frames.
 
 MP4 through imageio's ffmpeg plugin when ``imageio-ffmpeg`` is installed, otherwise an animated GIF (imageio's
-Pillow plugin) next to the requested path. Frames are uint8 arrays: one episode ``(T, H, W)`` / ``(T, H, W, 3)``
-or a batch ``(B, T, H, W[, 3])``, tiled into a grid.
+Pillow plugin) next to the requested path. Frames are uint8 arrays: one episode ``(T, H, W)`` / ``(T, H, W,
+3)`` or a batch ``(B, T, H, W[, 3])``, tiled into a grid.
 """
 
 from __future__ import annotations

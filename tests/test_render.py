@@ -156,7 +156,8 @@ def test_point_projection_matches_mujoco():
         )
         ours = ours > 0.5
         assert theirs.sum() > 50 and _iou(ours, theirs) >= 0.95
-        # (nearly) the same pixels (MuJoCo tessellates the sphere); the projected centre is within the centroid's discretisation error
+        # (nearly) the same pixels (MuJoCo tessellates the sphere); the projected centre is within the
+        # centroid's discretisation error
         rows, cols = np.nonzero(theirs)
         rows_o, cols_o = np.nonzero(ours)
         assert abs(cols.mean() - cols_o.mean()) < 0.1 and abs(rows.mean() - rows_o.mean()) < 0.1
@@ -165,7 +166,8 @@ def test_point_projection_matches_mujoco():
 
 
 def test_projection_conventions(scene):
-    """Analytic checks: the view axis hits the image centre; +x is right, +y is up; pixel edges are integers."""
+    """Analytic checks: the view axis hits the image centre; +x is right, +y is up; pixel edges are
+    integers."""
     r = TopViewRenderer(scene)
     cam = r.camera
     on_axis = cam.pos - 0.2 * cam.mat[:, 2]
