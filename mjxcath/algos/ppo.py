@@ -317,6 +317,7 @@ def compute_loss(
         "entropy": entropy,
         "approx_kl": jnp.mean((ratio - 1.0) - (log_prob - batch.log_prob)),
         "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > config.clipping_epsilon).astype(jnp.float32)),
+        "policy_std": jnp.mean(dist.create_dist(logits).scale),
     }
 
 
