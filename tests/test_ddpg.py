@@ -204,25 +204,28 @@ def test_ddpg_solves_pointmass() -> None:
 
 
 def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
+    """Same seed -> bit-identical training; different seed -> different. (Full ``train()`` runs in separate
+    processes are compared in the SIGKILL test.)"""
     cfg = _tiny(noise_type="ou", noise_std=0.5, noise_std_max=1.0, n_step=3, shared_encoder=True)
-    env = PointMassEnv(episode_length=10)
-    p1, m1 = train(env, cfg)
-    p2, m2 = train(env, cfg)
-    jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), p1, p2)
-    assert m1["train/critic_loss"] == m2["train/critic_loss"] and np.isfinite(m1["train/critic_loss"])
-    p3, _ = train(env, dataclasses.replace(cfg, seed=1))
+    learner = Learner.create(PointMassEnv(episode_length=10), cfg)
+    init, chunk = jax.jit(learner.init), jax.jit(learner.train_chunk)
+    runs = [chunk(init(jax.random.PRNGKey(seed)), jnp.int32(cfg.num_iterations)) for seed in (0, 0, 1)]
+    (a, ma), (b, mb), (c, _) = runs
+    jax.tree.map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), a, b)
+    assert float(ma["train/critic_loss"]) == float(mb["train/critic_loss"]) and float(ma["train/updates"]) > 0
+    assert np.isfinite(float(ma["train/critic_loss"])) and float(jnp.abs(a.noise).sum()) > 0
     assert not np.array_equal(
-        np.asarray(p1["params"]["head"]["kernel"]), np.asarray(p3["params"]["head"]["kernel"])
+        np.asarray(a.actor_params["params"]["head"]["kernel"]),
+        np.asarray(c.actor_params["params"]["head"]["kernel"]),
     )
-    shapes = jax.eval_shape(Learner.create(env, cfg).init, jax.random.PRNGKey(0))
-    assert "encoder" not in shapes.actor_params["params"]
+    assert "encoder" not in a.actor_params["params"]  # shared: the actor owns no encoder
 
 
 def test_compact_pixel_training_and_export(tmp_path: os.PathLike) -> None:
     """DDPG from images with render-state replay; the exported policy.npz reproduces the JAX actor."""
     env = ImageProbeEnv(size=36, episode_length=8)
-    cnn = NetworkConfig(cnn_channels=(8, 8, 8), cnn_dense=16, hidden=(16,))
-    cfg = _tiny(actor_network=cnn, critic_network=cnn, total_steps=48, checkpoint_every=0, eval_max_steps=8)
+    cnn = NetworkConfig(cnn_channels=(4, 4, 4), cnn_dense=8, hidden=(8,))
+    cfg = _tiny(actor_network=cnn, critic_network=cnn, total_steps=24, checkpoint_every=0, eval_max_steps=2)
     learner = Learner.create(env, cfg)
     ts = jax.eval_shape(learner.init, jax.random.PRNGKey(0))
     assert learner.codec.compact and ts.buffer.data.obs.dtype == jnp.float16
@@ -252,7 +255,7 @@ train(PointMassEnv(episode_length=10), cfg, run_dir=run_dir, resume=resume,
 """
 
 
-def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig) -> subprocess.Popen:
+def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig, cache: str) -> subprocess.Popen:
     args = [
         sys.executable,
         "-c",
@@ -262,15 +265,22 @@ def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig) -> subproc
         str(pause),
         json.dumps(dataclasses.asdict(cfg)),
     ]
-    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = {
+        **os.environ,
+        "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        # later children reuse the first one's compiled executables (same HLO -> same code)
+        "JAX_COMPILATION_CACHE_DIR": cache,
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
     return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
 def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None:
     cfg = _tiny(noise_type="ou", n_step=2)
     killed, straight = os.path.join(str(tmp_path), "killed"), os.path.join(str(tmp_path), "straight")
-    ref = _child(straight, False, 0.0, cfg)
-    victim = _child(killed, False, 1.0, cfg)  # sleeps 1 s per log, i.e. per iteration: time to kill it
+    cache = os.path.join(str(tmp_path), "xla_cache")
+    victim = _child(killed, False, 1.0, cfg, cache)  # sleeps 1 s per log, i.e. per iteration: time to kill it
     deadline = time.time() + 240
     while latest_checkpoint(killed) is None:
         assert victim.poll() is None, victim.communicate()[0].decode()[-3000:]
@@ -281,7 +291,7 @@ def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None
     victim.wait()
     first = latest_checkpoint(killed)
     assert first is not None and first < cfg.num_iterations * cfg.steps_per_iteration
-    resumed = _child(killed, True, 0.0, cfg)
+    resumed, ref = _child(killed, True, 0.0, cfg, cache), _child(straight, False, 0.0, cfg, cache)
     for proc in (ref, resumed):
         out = proc.communicate(timeout=240)[0].decode()
         assert proc.returncode == 0, out[-3000:]

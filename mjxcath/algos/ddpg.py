@@ -452,7 +452,7 @@ class Learner:
 
 
 def _example_obs(env: Env) -> PyTree:
-    return jax.tree.map(np.asarray, env.reset(jax.random.PRNGKey(0)).obs)
+    return jax.tree.map(np.asarray, jax.jit(env.reset)(jax.random.PRNGKey(0)).obs)
 
 
 def train(
