@@ -1,0 +1,130 @@
+"""Fidelity of the fast sim presets against ``exact`` in MuJoCo C: head/wall-force deviation, outcomes, speed.
+
+python scripts/fidelity.py --steps 200 --seeds 0 --markdown docs/FIDELITY.md --json docs/fidelity.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+
+def _machine() -> str:
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} CPU threads (load average {load:.1f} at start; shared machine)"
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def to_markdown(result: dict, command: str, machine: str, seconds: float) -> str:
+    """The summary table (one row per preset) and the per-run table, as Markdown."""
+    from mjxcath.fidelity import ACCEPT_MEAN_HEAD_MM
+    from mjxcath.presets import get_sim_preset
+
+    ref = result["reference"]
+    summ = result["summary"]
+    ref_sps = summ[ref]["steps_per_s"] / get_sim_preset(ref)[1].substeps
+    phantoms = ", ".join(sorted({r["phantom"] for r in result["runs"]}))
+    sequences = ", ".join(dict.fromkeys(r["sequence"] for r in result["runs"]))
+    radius_mm = result["success_radius"] * 1e3
+    lines = [
+        "# Simulation presets: fidelity against `exact` (MuJoCo C)",
+        "",
+        f"Command: `{command}`  ",
+        f"Machine: {machine}; MuJoCo C `mj_step`, one thread; commit {_commit()}; harness {seconds:.0f} s.",
+        "",
+        f"Phantoms: {phantoms}; sequences: {sequences}. Head deviation: distance between the heads after "
+        "each control step (mean/max over steps, then mean/max over runs). Wall force: sum of the normal "
+        "forces of the catheter-wall contacts after each control step; deviation = mean absolute difference. "
+        "Outcome: "
+        f"the same targets reached (head within {radius_mm:.0f} mm). Acceptable: mean head deviation < "
+        f"{ACCEPT_MEAN_HEAD_MM} mm and no divergence. Speed-up: control steps/s relative to `{ref}`.",
+        "",
+        "| preset | links | dt x substeps | solver (it, tol) | fluid | head mean (mm) | head max (mm) | "
+        "wall force dev (N) (ref mean) | outcomes agree | physics steps/s | control steps/s | speed-up | "
+        "acceptable |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summ.items():
+        cath, phys = get_sim_preset(name)
+        ctrl = s["steps_per_s"] / phys.substeps
+        lines.append(
+            f"| `{name}` | {cath.total_links} | {phys.timestep * 1e3:g} ms x {phys.substeps} | "
+            f"{phys.solver} ({phys.iterations}, {phys.tolerance:g}) | {'on' if phys.fluid else 'off'} | "
+            f"{s['head_mean_mm']:.2f} | {s['head_max_mm']:.2f} | "
+            f"{s['force_mean_abs_dev']:.3f} ({s['force_ref_mean']:.3f}) | "
+            f"{100 * s['outcome_agreement']:.0f} % | {s['steps_per_s']:.0f} | {ctrl:.1f} | "
+            f"{ctrl / ref_sps:.1f}x | {'yes' if s['acceptable'] else 'no'} |"
+        )
+    lines += [
+        "",
+        "## Per run",
+        "",
+        "| phantom | sequence | preset | head mean (mm) | head max (mm) | force dev (N) | targets reached "
+        "(ref / preset) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in result["runs"]:
+        if r["preset"] == ref:
+            continue
+        lines.append(
+            f"| {r['phantom']} | {r['sequence']} | `{r['preset']}` | {r['head_mean_mm']:.2f} | "
+            f"{r['head_max_mm']:.2f} | {r['force_mean_abs_dev']:.3f} | {','.join(r['reached_ref']) or '-'} / "
+            f"{','.join(r['reached_other']) or '-'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    from mjxcath.fidelity import evaluate, make_sequences
+    from mjxcath.presets import SIM_PRESETS
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--presets", nargs="+", default=[p for p in SIM_PRESETS if p != "exact"])
+    ap.add_argument("--reference", default="exact")
+    ap.add_argument("--phantoms", nargs="+", default=["tube", "arch1"])
+    ap.add_argument("--steps", type=int, default=200, help="control steps per sequence")
+    ap.add_argument("--seeds", type=int, nargs="*", default=[0], help="seeds of the random smooth sequences")
+    ap.add_argument("--push", type=float, default=0.06, help="push action of the scripted sequences")
+    ap.add_argument("--markdown", default=None, help="write the Markdown report here")
+    ap.add_argument("--json", default=None, help="write the JSON result here")
+    args = ap.parse_args()
+
+    command = "python scripts/fidelity.py " + " ".join(sys.argv[1:])
+    machine = _machine()
+    t0 = time.perf_counter()
+    seqs = make_sequences(args.steps, seeds=args.seeds, push=args.push)
+    result = evaluate(args.presets, args.phantoms, seqs, reference=args.reference, log=print)
+    seconds = time.perf_counter() - t0
+    md = to_markdown(result, command, machine, seconds)
+    print(md)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(md)
+    if args.json:
+        result.update(command=command, machine=machine, seconds=seconds)
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
