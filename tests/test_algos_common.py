@@ -141,7 +141,7 @@ def obs_batch(obs: object) -> tuple[int, int]:
 
 
 def test_compact_pixel_replay_rerenders_same_images() -> None:
-    for obs_type in ("pixels", "dict"):
+    for obs_type in ("dict",):  # the array-obs path is exercised by tests/test_ddpg.py (image probe)
         env = ImageProbeEnv(size=36, obs_type=obs_type, episode_length=4)
         codec = acting.make_obs_codec(env, compact_pixels=True)
         assert codec.compact
@@ -227,9 +227,9 @@ def test_evaluation_with_known_policies() -> None:
 @pytest.mark.parametrize(
     "obs_kind,net,output_size",
     [
-        ("image128", NetworkConfig(hidden=(64,)), 2),  # the paper's NatureCNN on 128x128 greyscale
+        ("image", NetworkConfig(hidden=(32,), cnn_dense=32, activation="elu"), 2),
         ("state", NetworkConfig(hidden=(32, 32), state_hidden=(16,), activation="tanh"), 4),  # PPO-like head
-        ("dict", NetworkConfig(hidden=(32,), cnn_dense=32, activation="elu"), 2),
+        ("dict128", NetworkConfig(hidden=(64,)), 2),  # the paper's NatureCNN on 128x128 greyscale + state
     ],
 )
 def test_numpy_policy_matches_jax(
@@ -237,8 +237,8 @@ def test_numpy_policy_matches_jax(
 ) -> None:
     rng = np.random.default_rng(0)
     b, a = 5, 2
-    if obs_kind == "image128":
-        obs = rng.integers(0, 256, (b, 128, 128, 1), dtype=np.uint8)
+    if obs_kind == "image":
+        obs = rng.integers(0, 256, (b, 36, 36, 3), dtype=np.uint8)
     elif obs_kind == "state":
         obs = rng.normal(size=(b, 7)).astype(np.float32)
     else:

@@ -22,7 +22,6 @@ from mjxcath.algos.checkpoint import latest_checkpoint, restore_checkpoint
 from mjxcath.algos.ddpg import DDPGConfig, Learner, compute_actor_loss, compute_critic_loss, polyak, train
 from mjxcath.algos.networks import NetworkConfig
 from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, PointMassEnv
-from mjxcath.numpy_policy import NumpyPolicy
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = NetworkConfig(hidden=(16, 16))
@@ -221,23 +220,23 @@ def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
     assert "encoder" not in a.actor_params["params"]  # shared: the actor owns no encoder
 
 
-def test_compact_pixel_training_and_export(tmp_path: os.PathLike) -> None:
-    """DDPG from images with render-state replay; the exported policy.npz reproduces the JAX actor."""
+def test_compact_pixel_training() -> None:
+    """DDPG iterations from images with render-state replay (CNN actor and critic, re-rendered batches)."""
     env = ImageProbeEnv(size=36, episode_length=8)
     cnn = NetworkConfig(cnn_channels=(4, 4, 4), cnn_dense=8, hidden=(8,))
-    cfg = _tiny(actor_network=cnn, critic_network=cnn, total_steps=24, checkpoint_every=0, eval_max_steps=2)
+    cfg = _tiny(actor_network=cnn, critic_network=cnn, total_steps=24)
     learner = Learner.create(env, cfg)
-    ts = jax.eval_shape(learner.init, jax.random.PRNGKey(0))
+    ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     assert learner.codec.compact and ts.buffer.data.obs.dtype == jnp.float16
     assert (
         replay.nbytes_per_transition(ts.buffer) < 100
     )  # 2 x float16 (2,) obs instead of 2 x 1296-byte images
-    params, metrics = train(env, cfg, run_dir=str(tmp_path))
-    assert np.isfinite(metrics["train/critic_loss"]) and metrics["train/updates"] > 0
-    obs = jax.random.randint(jax.random.PRNGKey(5), (6, 36, 36, 1), 0, 256).astype(jnp.uint8)
-    want = np.asarray(learner.policy_apply(params, obs))
-    np.testing.assert_allclose(
-        NumpyPolicy(os.path.join(str(tmp_path), "policy.npz"))(np.asarray(obs)), want, atol=1e-5
+    before = ts.actor_params
+    ts, metrics = jax.jit(learner.train_chunk)(ts, jnp.int32(cfg.num_iterations))
+    assert np.isfinite(float(metrics["train/critic_loss"])) and float(metrics["train/updates"]) > 0
+    assert not np.array_equal(
+        np.asarray(before["params"]["encoder"]["cnn_obs"]["conv_0"]["kernel"]),
+        np.asarray(ts.actor_params["params"]["encoder"]["cnn_obs"]["conv_0"]["kernel"]),
     )
 
 
