@@ -18,8 +18,8 @@ from collections.abc import Callable
 from mjxcath.catheter import CatheterConfig, cathsim
 from mjxcath.physics import PHYSICS_PRESETS, PhysicsConfig
 
-TRAINING_DEFAULT = "fast"
-"""The fastest preset found acceptable (mean head deviation < 2 mm) in docs/FIDELITY.md."""
+TRAINING_DEFAULT = "nofluid_dt12"
+"""The fastest preset found acceptable (mean head deviation < 2 mm) in docs/FIDELITY.md: 1.0 mm, ~100x."""
 
 
 def coarsen_catheter(
