@@ -276,10 +276,10 @@ def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig, cache: str
 
 
 def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None:
-    cfg = _tiny(noise_type="ou", n_step=2)
+    cfg = _tiny(noise_type="ou", n_step=2, checkpoint_every=32)  # checkpoints after iterations 4, 8, 12
     killed, straight = os.path.join(str(tmp_path), "killed"), os.path.join(str(tmp_path), "straight")
     cache = os.path.join(str(tmp_path), "xla_cache")
-    victim = _child(killed, False, 1.0, cfg, cache)  # sleeps 1 s per log, i.e. per iteration: time to kill it
+    victim = _child(killed, False, 0.5, cfg, cache)  # sleeps 0.5 s per log (= per iteration): time to kill it
     deadline = time.time() + 240
     while latest_checkpoint(killed) is None:
         assert victim.poll() is None, victim.communicate()[0].decode()[-3000:]
