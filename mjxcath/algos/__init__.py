@@ -16,10 +16,10 @@ Shared, algorithm-agnostic modules:
 
 Algorithm module contract (``mjxcath.algos.ddpg``, ``mjxcath.algos.ppo``)::
 
-    CONFIG_CLASS                       # the frozen config dataclass (DDPGConfig / PPOConfig)
+    CONFIG_CLASS                       # the frozen config dataclass (else found as <ALGO>Config)
     train(env, config, *, run_dir=None, progress_fn=None, eval_env=None, resume=False)
         -> (policy_params, metrics)
-    restore_policy(run_dir, env) -> (network_config, policy_params, output_size)
+    restore_policy(run_dir, env, step=None) -> (network_config, policy_params, output_size)  # for export
 
 ``train`` runs ``config.total_steps`` env steps (summed over parallel envs); with ``run_dir`` it writes
 ``config.json``, checkpoints under ``run_dir/checkpoints`` and ``policy.npz`` at the end; ``resume=True``
