@@ -46,6 +46,7 @@ def bench_mjx(args, batch: int) -> dict:
         phantom=args.phantom,
         catheter=args.catheter,
         physics=args.physics,
+        sim=args.sim,
         impl=args.impl,
         num_envs=batch,
         obs_type=args.obs,
@@ -100,11 +101,13 @@ def bench_cpu(args) -> list[dict]:
 
     import mjxcath
 
-    env_cfg = dict(phantom=args.phantom, catheter=args.catheter, physics=args.physics)
-    phys = mjxcath.get_physics(env_cfg["physics"])
-    scene = mjxcath.build_scene(
-        mjxcath.CATHETER_PRESETS[args.catheter](), mjxcath.get_phantom(args.phantom), phys
-    )
+    if args.sim:
+        from mjxcath.presets import get_sim_preset
+
+        cath, phys = get_sim_preset(args.sim)
+    else:
+        cath, phys = mjxcath.CATHETER_PRESETS[args.catheter](), mjxcath.get_physics(args.physics)
+    scene = mjxcath.build_scene(cath, mjxcath.get_phantom(args.phantom), phys)
     m = scene.model
     rng = np.random.default_rng(0)
     n = args.cpu_steps
@@ -158,6 +161,7 @@ def main() -> None:
     p.add_argument("--phantom", default="tube")
     p.add_argument("--catheter", default="cathsim")
     p.add_argument("--physics", default="cathsim")
+    p.add_argument("--sim", default=None, help="sim preset (mjxcath.presets), overrides --catheter/--physics")
     p.add_argument("--impl", default=None, choices=[None, "jax", "warp"])
     p.add_argument("--obs", default="state", choices=["state", "pixels", "both"])
     p.add_argument("--max-episode-steps", type=int, default=2000)
@@ -179,7 +183,7 @@ def main() -> None:
             print(json.dumps(r), flush=True)
             rows.append(r)
     header = (
-        f"### {args.phantom} / {args.catheter} catheter / physics `{args.physics}`\n\n"
+        f"### {args.phantom} / " + (f"sim preset `{args.sim}`" if args.sim else f"{args.catheter} catheter / physics `{args.physics}`") + "\n\n"
         f"Machine: {_machine()}. Commit `{_commit()}`. Command: `python {' '.join(sys.argv)}`. "
         f"Timed: {args.steps} control steps per batch (random actions, auto-reset on), compile excluded."
     )

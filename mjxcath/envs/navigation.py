@@ -54,6 +54,9 @@ class NavConfig:
     """Catheter preset: ``cathsim`` (CathSim 2024 guidewire, 84 links) or ``tiny`` (8 links, tests)."""
     physics: str = "cathsim"
     """Physics preset (``mjxcath.physics.PHYSICS_PRESETS``)."""
+    sim: str | None = None
+    """Simulation preset (``mjxcath.presets.SIM_PRESETS``, e.g. ``exact`` or ``nofluid_dt12``): sets catheter and
+    physics together and overrides ``catheter``/``physics``. See docs/FIDELITY.md."""
     impl: str | None = None
     """MJX implementation: ``"warp"``, ``"jax"``, or None to choose (warp on GPU; on CPU jax when it supports the
     preset and phantom, else warp)."""
@@ -113,9 +116,15 @@ class CatheterNavigation(Env):
     ) -> None:
         """Build the scene and precompute every id; ``catheter``/``phantom``/``physics`` override the presets."""
         self.config = config
-        cath = catheter if catheter is not None else CATHETER_PRESETS[config.catheter]()
+        if config.sim is not None:
+            from mjxcath.presets import get_sim_preset
+
+            sim_cath, sim_phys = get_sim_preset(config.sim)
+        else:
+            sim_cath, sim_phys = CATHETER_PRESETS[config.catheter](), get_physics(config.physics)
+        cath = catheter if catheter is not None else sim_cath
         phan = phantom if phantom is not None else get_phantom(config.phantom)
-        phys = physics if physics is not None else get_physics(config.physics)
+        phys = physics if physics is not None else sim_phys
         self.impl = config.impl if config.impl is not None else choose_impl(phys, phan)
         check_backend(phys, self.impl, has_mesh_walls=bool(phan.meshes), requires_impl=phan.requires_impl)
         self.target_name = config.target if config.target is not None else next(iter(phan.targets))
