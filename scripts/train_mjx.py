@@ -22,6 +22,7 @@ import sys
 from typing import Any
 
 CPU_NUM_ENVS = 8
+CPU_TOTAL_STEPS = 2048
 RUN_ARGS_FILE = "run_args.json"
 PROBES = ("bandit", "pointmass", "imageprobe")
 
@@ -39,6 +40,12 @@ def script_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", default="bca", help="target site for --env navigate")
     p.add_argument(
         "--obs-type", default="pixels", help="state | pixels | both (navigate); pixels | dict (imageprobe)"
+    )
+    p.add_argument(
+        "--sim",
+        default=None,
+        help="simulation preset for --env navigate (mjxcath.presets.SIM_PRESETS; default: "
+        "mjxcath.presets.TRAINING_DEFAULT; `--sim exact` is CathSim's exact physics)",
     )
     p.add_argument(
         "--env-kw", action="append", default=[], metavar="KEY=JSON", help="extra env option, repeatable"
@@ -72,6 +79,16 @@ def _set_steps(cfg: Any, num_envs: int | None, total_steps: int | None) -> Any:
         changes["num_envs"] = num_envs
     if total_steps is not None:
         changes["total_steps" if "total_steps" in fields else "num_timesteps"] = total_steps
+    return dataclasses.replace(cfg, **changes)
+
+
+def _cpu_warmup(cfg: Any, total_steps: int) -> Any:
+    """Shrink warm-up / learning-start steps that would not fit the short CPU default run."""
+    changes = {
+        f.name: min(getattr(cfg, f.name), total_steps // 4)
+        for f in dataclasses.fields(cfg)
+        if f.name in ("warmup_steps", "learning_starts")
+    }
     return dataclasses.replace(cfg, **changes)
 
 
@@ -133,17 +150,30 @@ def main(argv: list[str] | None = None) -> int:
             script_parser().print_help()
             print("\nAlgorithm options:")
         cfg = tyro.cli(cls, args=(["--help"] if args.help else rest), prog=f"train_mjx.py --algo {algo}")
-        num_envs = args.num_envs
-        if num_envs is None and jax.default_backend() == "cpu":
+        num_envs, total_steps = args.num_envs, args.total_steps
+        if jax.default_backend() == "cpu" and num_envs is None:
             num_envs = min(CPU_NUM_ENVS, cfg.num_envs)
-            print(f"notice: no accelerator found; using --num-envs {num_envs} (pass --num-envs to override)")
-        cfg = _set_steps(cfg, num_envs, args.total_steps)
+            if total_steps is None:
+                total_steps = CPU_TOTAL_STEPS
+                cfg = _cpu_warmup(cfg, total_steps)
+            print(
+                f"notice: no accelerator found; using --num-envs {num_envs} --total-steps "
+                f"{total_steps or 'default'} (pass --num-envs / --total-steps to override)"
+            )
+        cfg = _set_steps(cfg, num_envs, total_steps)
+        env_kw = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.env_kw)}
+        if args.env == "navigate" and not {"sim", "physics", "catheter"} & set(env_kw):
+            from mjxcath.presets import TRAINING_DEFAULT
+
+            env_kw["sim"] = args.sim or TRAINING_DEFAULT
+        elif args.sim:
+            env_kw["sim"] = args.sim
         run_args = {
             "env": args.env,
             "phantom": args.phantom,
             "target": args.target,
             "obs_type": args.obs_type,
-            "env_kw": {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.env_kw)},
+            "env_kw": env_kw,
         }
         name = (
             args.name
