@@ -90,9 +90,19 @@ class NavConfig:
             raise ValueError(f"unknown catheter preset {self.catheter!r}; presets: {sorted(CATHETER_PRESETS)}")
 
 
-def choose_impl(physics: PhysicsConfig, phantom: Phantom) -> str:
-    """Default MJX implementation for this machine, preset and phantom."""
+# impl="jax" has no broadphase: it compiles every catheter-link x wall-geom pair; beyond this many pairs (or a long
+# chain, whose XLA-CPU compile grows fast) MuJoCo Warp is the better CPU backend too.
+JAX_MAX_PAIRS = 20_000
+JAX_MAX_LINKS = 32
+
+
+def choose_impl(physics: PhysicsConfig, phantom: Phantom, catheter: CatheterConfig | None = None) -> str:
+    """Default MJX implementation for this machine, preset, phantom and catheter."""
     if jax.default_backend() == "gpu":
+        return "warp"
+    if catheter is not None and (
+        catheter.total_links > JAX_MAX_LINKS or catheter.total_links * phantom.num_wall_geoms > JAX_MAX_PAIRS
+    ):
         return "warp"
     try:
         check_backend(
@@ -125,7 +135,7 @@ class CatheterNavigation(Env):
         cath = catheter if catheter is not None else sim_cath
         phan = phantom if phantom is not None else get_phantom(config.phantom)
         phys = physics if physics is not None else sim_phys
-        self.impl = config.impl if config.impl is not None else choose_impl(phys, phan)
+        self.impl = config.impl if config.impl is not None else choose_impl(phys, phan, cath)
         check_backend(phys, self.impl, has_mesh_walls=bool(phan.meshes), requires_impl=phan.requires_impl)
         self.target_name = config.target if config.target is not None else next(iter(phan.targets))
         phan.target(self.target_name)  # clear error for an unknown target
