@@ -235,8 +235,8 @@ def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
     target = ppo.init_train_state(env, nets, SMALL, ppo.make_optimizer(SMALL))
     end = SMALL.num_iterations * SMALL.batch_size
-    ts_full = checkpoint.restore_checkpoint(str(tmp_path / "full"), target, end)
-    ts_resumed = checkpoint.restore_checkpoint(run, target, end)
+    ts_full = ppo.restore_train_state(str(tmp_path / "full"), target, end)
+    ts_resumed = ppo.restore_train_state(run, target, end)
     assert int(ts_full.iteration) == SMALL.num_iterations
     assert _leaves_equal(ts_full, ts_resumed)
     assert not _leaves_equal(ts_full.params, target.params)
@@ -300,7 +300,7 @@ def _final_train_state(run_dir: str, env: Env, config: ppo.PPOConfig) -> ppo.Tra
         env.observation_shape, env.action_size, config, env.reset(jax.random.PRNGKey(0)).obs
     )
     target = ppo.init_train_state(env, nets, config, ppo.make_optimizer(config))
-    return checkpoint.restore_checkpoint(run_dir, target)
+    return ppo.restore_train_state(run_dir, target)
 
 
 TINY_CNN = NetworkConfig(
@@ -359,3 +359,30 @@ def test_ppo_learns_image_probe_from_pixels() -> None:
     )
     evals = [e for e in evals if e >= 0]
     assert evals[0] < 0.5 and metrics["eval/success_rate"] > 0.8, (evals, metrics)
+
+
+@pytest.mark.slow
+def test_ppo_on_tiny_navigation_env_checkpoints_mjx_state(tmp_path: Any) -> None:
+    """PPO on the catheter env ({"pixels", "state"} obs, tiny catheter, impl="jax"): trains, and the whole
+    state, mjx.Data with its zero-size leaves included, round-trips through the checkpoint (~6 min on CPU,
+    mostly MJX compilation)."""
+    from helpers import tiny_jax_env
+
+    env = tiny_jax_env(obs_type="both", image_size=48)
+    config = ppo.PPOConfig(
+        total_steps=8 * 4 * 2,
+        num_envs=8,
+        unroll_length=4,
+        num_minibatches=2,
+        num_epochs=1,
+        eval_episodes=2,
+        eval_max_steps=5,
+        checkpoint_every=8 * 4,
+    )
+    folded, metrics = ppo.train(env, config, run_dir=str(tmp_path))
+    assert np.isfinite(metrics["train/total_loss"]) and np.isfinite(metrics["eval/episode_reward"])
+    ts = _final_train_state(str(tmp_path), env, config)
+    assert int(ts.iteration) == 2
+    assert any(x.size == 0 for x in jax.tree.leaves(ts.env_state.data))
+    cfg, restored, _ = ppo.restore_policy(str(tmp_path), env)
+    assert _leaves_equal(restored, folded)

@@ -152,14 +152,13 @@ def normalize_obs(obs: Observation, normalizer: running_statistics.NestedMeanStd
 
 
 def init_normalizer(observation_shape: Any) -> running_statistics.RunningStatisticsState:
-    """Running statistics of the state part (a zero-size vector for pure images, so the tree is uniform)."""
+    """Running statistics of the state part; over an empty tree (nothing to normalise) for pure images."""
     if isinstance(observation_shape, Mapping):
-        shape = tuple(observation_shape.get("state", (0,)))
-    elif len(observation_shape) == 1:
-        shape = tuple(observation_shape)
+        shape = observation_shape.get("state")
     else:
-        shape = (0,)
-    return running_statistics.init_state(jnp.zeros(shape, jnp.float32))
+        shape = observation_shape if len(observation_shape) == 1 else None
+    nest: Any = {} if shape is None else jnp.zeros(tuple(shape), jnp.float32)
+    return running_statistics.init_state(nest)
 
 
 @struct.dataclass
@@ -637,7 +636,7 @@ def train(
         checkpoint.save_config(run_dir, config, ALGO)
         checkpointer = checkpoint.Checkpointer(run_dir, max_to_keep=config.checkpoints_to_keep)
         if resume and checkpointer.latest_step() is not None:
-            ts = checkpointer.restore(ts)
+            ts = _from_checkpointable(checkpointer.restore(_to_checkpointable(ts)), ts)
     # distinct buffers for every leaf (init shares some zero arrays), so the state can be donated
     ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t))(ts)
     step_fn = make_train_iteration(env, networks, config, optimizer, donate=True)
@@ -655,7 +654,7 @@ def train(
             if progress_fn is not None:
                 progress_fn(after, metrics)
             if checkpointer is not None and (_crossed(before, after, config.checkpoint_every) or last):
-                checkpointer.save(after, ts)
+                checkpointer.save(after, _to_checkpointable(ts))
     finally:
         if checkpointer is not None:
             checkpointer.close()
@@ -663,6 +662,27 @@ def train(
     if run_dir is not None:
         export_ppo_policy(os.path.join(run_dir, "policy.npz"), config, params, env.action_size, example_obs)
     return deterministic_policy_params(config, params, example_obs), metrics
+
+
+# Orbax cannot save zero-size arrays, and mjx.Data has some (e.g. ``act`` without stateful actuators): they
+# are stored as one-element placeholders and rebuilt from the target's shapes on restore. Move these two
+# helpers into ``mjxcath.algos.checkpoint`` (DDPG needs them for the catheter env too), then delete them here.
+
+
+def _to_checkpointable(tree: Any) -> Any:
+    """``tree`` with every zero-size array leaf replaced by a ``(1,)`` zero of its dtype."""
+    return jax.tree.map(lambda x: jnp.zeros((1,), x.dtype) if np.size(x) == 0 else x, tree)
+
+
+def _from_checkpointable(restored: Any, target: Any) -> Any:
+    """Undo ``_to_checkpointable``: zero-size leaves of ``target`` replace their placeholders."""
+    return jax.tree.map(lambda r, t: jnp.zeros(t.shape, t.dtype) if np.size(t) == 0 else r, restored, target)
+
+
+def restore_train_state(run_dir: str, target: TrainState, step: int | None = None) -> TrainState:
+    """The training state checkpointed at ``step`` (default newest) in ``run_dir``, shaped like ``target``."""
+    restored = checkpoint.restore_checkpoint(run_dir, _to_checkpointable(target), step)
+    return _from_checkpointable(restored, target)
 
 
 def _example_obs(env: Env) -> Observation:
@@ -680,7 +700,7 @@ def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[Net
     assert isinstance(config, PPOConfig)
     example_obs = _example_obs(env)
     networks = make_networks(env.observation_shape, env.action_size, config, example_obs)
-    abstract = jax.eval_shape(lambda: init_train_state(env, networks, config, make_optimizer(config)))
-    ts = checkpoint.restore_checkpoint(run_dir, abstract, step)
+    target = init_train_state(env, networks, config, make_optimizer(config))
+    ts = restore_train_state(run_dir, target, step)
     params = deterministic_policy_params(config, policy_params_of(ts), example_obs)
     return config.policy_network, params, 2 * env.action_size
