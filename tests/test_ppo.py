@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics
+from brax.training.agents.ppo.networks import make_inference_fn
 
 from mjxcath.algos import checkpoint, ppo
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
@@ -291,6 +292,9 @@ def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
     got = NumpyPolicy(path)(np.asarray(obs))
     assert np.abs(want).max() > 0.1 and np.std(want) > 0.05
+    # brax's own inference function takes our (normalizer, policy, value) params
+    brax_act, _ = make_inference_fn(nets)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(brax_act, want, atol=1e-6)
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
