@@ -123,3 +123,18 @@ def test_success_terminates_with_bonus():
     s = jax.jit(env.step)(s, jnp.zeros(2, jnp.float32))
     assert float(s.reward) == 10.0 and float(s.done) == 1 and float(s.info["terminated"]) == 1
     assert float(s.info["truncation"]) == 0 and float(s.metrics["success"]) == 1
+
+
+def test_env_state_checkpoint_roundtrip(env, fns, tmp_path):
+    """Physics data has zero-size leaves (e.g. ``act``): checkpoints must still save and restore it exactly."""
+    from mjxcath.algos.checkpoint import Checkpointer
+
+    reset, _, _ = fns
+    s = reset(jax.random.split(jax.random.PRNGKey(5), B))
+    assert any(np.size(x) == 0 for x in jax.tree.leaves(s))
+    ckpt = Checkpointer(str(tmp_path))
+    ckpt.save(7, s)
+    restored = ckpt.restore(s)
+    ckpt.close()
+    for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(restored), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

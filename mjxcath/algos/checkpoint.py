@@ -20,6 +20,7 @@ import typing
 from typing import Any, TypeVar
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 T = TypeVar("T")
@@ -72,6 +73,16 @@ def load_config(run_dir: str, cls: type[T] | None = None) -> tuple[str, T | dict
     return data["algo"], (config_from_dict(cls, cfg) if cls is not None else cfg)
 
 
+def _leaf_key(i: int) -> str:
+    return f"leaf{i:06d}"
+
+
+def _nonempty_leaves(tree: Any) -> dict[str, Any]:
+    """The pytree's leaves by position, without zero-size arrays (orbax cannot save those; physics data has
+    several, e.g. ``act`` of a model without activations). Restoring takes them from the target."""
+    return {_leaf_key(i): leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if np.size(leaf) > 0}
+
+
 class Checkpointer:
     """Saves/restores a training-state pytree under ``<run_dir>/checkpoints/<step>``."""
 
@@ -82,7 +93,7 @@ class Checkpointer:
 
     def save(self, step: int, state: Any, wait: bool = True) -> None:
         """Save ``state`` as checkpoint ``step`` (blocks until written when ``wait``)."""
-        self._manager.save(int(step), args=ocp.args.StandardSave(state), force=True)
+        self._manager.save(int(step), args=ocp.args.StandardSave(_nonempty_leaves(state)), force=True)
         if wait:
             self._manager.wait_until_finished()
 
@@ -95,8 +106,10 @@ class Checkpointer:
         step = self.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
-        return self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
+        leaves, treedef = jax.tree.flatten(target)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(target))
+        saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
+        return jax.tree.unflatten(treedef, [saved.get(_leaf_key(i), leaf) for i, leaf in enumerate(leaves)])
 
     def close(self) -> None:
         """Wait for pending saves and release the manager."""

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import math
+
 import csv
 import os
 import time
@@ -113,7 +115,8 @@ class TensorBoardLogger:
 
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
         for k, v in to_floats(metrics).items():
-            self._writer.add_scalar(k, v, step)
+            if math.isfinite(v):  # NaN = not measured yet (e.g. no episode ended); the CSV keeps it
+                self._writer.add_scalar(k, v, step)
         self._writer.flush()
 
     def close(self) -> None:
