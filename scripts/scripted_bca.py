@@ -1,19 +1,27 @@
-"""Search scripted push/rotate programs that bring the catheter head to the BCA target (MuJoCo C, CPU).
+"""Closed-loop search for push/rotate actions that bring the catheter head to the BCA target (MuJoCo C).
 
-A program is a list of phases ``(rotator angle, push command, control steps)``; the rotator is servoed to the
-phase's angle (P-D on the rotator joint), the slider gets the push command. The search draws random 5-phase
-programs (orient the J tip and let it relax, push, pull back, re-orient, push) and keeps the one whose head
-comes closest to the target. MuJoCo C runs the same model as MJX (``impl="warp"`` matches it within 0.2 mm,
-see REFERENCE.md section 6); the ``cathsim_nofluid`` preset is used for speed.
+Random-shooting model-predictive control on the full 84-link wire: every ``k`` control steps the current
+MuJoCo state is saved, ``n`` random plans of ``h`` macro-actions (slider command, rotator angle offset held
+for ``k`` control steps; the rotator is servoed to the angle with a P-D law on the rotator joint) are
+simulated from it, and the first macro-action of the cheapest plan is executed (the rest of that plan seeds
+the next decision). Cost of a head position: remaining arc length along the insertion -> target centerline
+from the head's nearest centerline point plus ``lateral_weight`` times the distance to that point, so a head
+inside the LSA or LCCA is expensive; the plan cost is its best macro-step cost plus 0.3 x its final cost. The
+search reads the simulator state (it is a planner, not a policy); what is recorded is the open-loop
+per-control-step action sequence ``[push, rotate]`` in [-1, 1] that ``data.ctrl`` received, which is then
+replayed from reset.
 
-Usage: ``python scripts/scripted_bca.py --phantom arch1 --tries 60``; writes the best program as JSON and a
-picture of the final catheter to ``docs/img/scripted_<phantom>.png``.
+Usage: ``python scripts/scripted_bca.py --phantom arch1 --seed 1`` writes ``docs/scripted_bca_<phantom>.json``
+(actions, distances, settings) and ``docs/img/scripted_<phantom>.png`` (top view with the head path);
+``--replay-physics cathsim`` also replays the actions with the fluid preset; ``--replay-env FILE`` replays a
+recorded file in the jitted ``mjxcath.make("navigate", ...)`` env.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import time
 
 import matplotlib
 
@@ -27,7 +35,7 @@ import mjxcath.phantoms.arch  # noqa: E402,F401  (registers the arches)
 from mjxcath.catheter import cathsim  # noqa: E402
 from mjxcath.phantoms import get_phantom  # noqa: E402
 from mjxcath.physics import get_physics  # noqa: E402
-from mjxcath.scene import build_scene  # noqa: E402
+from mjxcath.scene import Scene, build_scene  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,62 +46,235 @@ class Args:
     """Registered phantom."""
     target: str = "bca"
     """Target site."""
-    tries: int = 60
-    """Random programs to evaluate."""
     seed: int = 0
     """Search seed."""
+    k: int = 6
+    """Control steps per macro-action."""
+    n: int = 12
+    """Random plans per decision."""
+    h: int = 4
+    """Macro-actions per plan."""
+    decisions: int = 120
+    """Maximal number of executed macro-actions."""
+    lateral_weight: float = 2.0
+    """Weight of the head's distance from the centerline in the cost."""
     success: float = 0.008
-    """Success radius (m)."""
+    """Success radius (m): the search stops once the head is this close to the target."""
     physics: str = "cathsim_nofluid"
-    """Physics preset."""
-    out: str = "docs/img"
-    """Folder for the picture."""
+    """Physics preset of the search."""
+    replay_physics: str = ""
+    """If set, also replay the recorded actions with this preset (e.g. ``cathsim``)."""
+    json_out: str = "docs/scripted_bca_{phantom}.json"
+    """Where the actions and results go."""
+    png_out: str = "docs/img/scripted_{phantom}.png"
+    """Where the picture goes."""
+    replay_env: str = ""
+    """If set: only replay the actions of this JSON file in ``mjxcath.make("navigate", ...)`` (``impl``,
+    ``physics`` as recorded in the file unless ``--env-impl`` is given) and print the distances."""
+    env_impl: str = "warp"
+    """MJX implementation for ``--replay-env``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sim:
+    """A scene with MuJoCo C data and the pieces of the cost.
+
+    Attributes:
+      scene: the assembled scene.
+      data: MuJoCo data.
+      target: (3,) target position.
+      path: (P, 3) insertion -> target centerline resampled at 0.5 mm.
+      arclen: (P,) arc length of ``path`` from the insertion point.
+      rotator_dof: dof address of the rotator joint.
+    """
+
+    scene: Scene
+    data: mujoco.MjData
+    target: np.ndarray
+    path: np.ndarray
+    arclen: np.ndarray
+    rotator_dof: int
+
+
+def make_sim(phantom: str, target: str, physics: str) -> Sim:
+    """Build the CathSim wire in ``phantom`` with ``physics`` and the target centerline."""
+    sc = build_scene(cathsim(), get_phantom(phantom), get_physics(physics))
+    m = sc.model
+    cl = sc.phantom.centerlines[target][:, :3]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(cl, axis=0), axis=1))])
+    ss = np.arange(0.0, s[-1], 0.0005)
+    path = np.stack([np.interp(ss, s, cl[:, j]) for j in range(3)], axis=1)
+    rv = int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "rotator")])
+    tgt = m.site_pos[sc.target_sites[target]].copy()
+    return Sim(sc, mujoco.MjData(m), tgt, path, ss, rv)
+
+
+def head(sim: Sim) -> np.ndarray:
+    """(3,) current head position."""
+    return sim.data.site_xpos[sim.scene.head_site].copy()
+
+
+def cost(sim: Sim, lateral_weight: float) -> float:
+    """Remaining centerline length from the head's nearest centerline point + weighted distance to it (m)."""
+    dd = np.linalg.norm(sim.path - head(sim), axis=1)
+    i = int(np.argmin(dd))
+    return float(sim.arclen[-1] - sim.arclen[i] + lateral_weight * dd[i])
+
+
+def control_step(sim: Sim, action: np.ndarray) -> None:
+    """Apply ``action`` (2,) = [push, rotate] for one control step (``substeps`` physics steps)."""
+    sim.data.ctrl[:] = action
+    for _ in range(sim.scene.physics.substeps):
+        mujoco.mj_step(sim.scene.model, sim.data)
+
+
+def servo(sim: Sim, push: float, angle: float) -> np.ndarray:
+    """(2,) action: ``push`` on the slider, P-D rotator command towards the rotator angle ``angle``."""
+    d = sim.data
+    rot = 2.0 * (angle - d.qpos[sim.scene.rotator_qpos]) - 0.1 * d.qvel[sim.rotator_dof]
+    return np.array([push, np.clip(rot, -1.0, 1.0)])
+
+
+def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
+    """Random-shooting MPC from reset. Returns the executed actions (T, 2) and the best distance (m)."""
+    m, d = sim.scene.model, sim.data
+    mujoco.mj_resetData(m, d)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    saved = np.zeros(mujoco.mj_stateSize(m, spec))
+    rng = np.random.default_rng(args.seed)
+    actions: list[np.ndarray] = []
+    best, prev = np.inf, None
+    t0 = time.time()
+    for dec in range(args.decisions):
+        mujoco.mj_getState(m, d, saved, spec)
+        q0 = float(d.qpos[sim.scene.rotator_qpos])
+        plans = [
+            np.stack([rng.uniform(-0.4, 0.6, args.h), rng.uniform(-np.pi, np.pi, args.h)], axis=1)
+            for _ in range(args.n)
+        ]
+        if prev is not None:  # warm start: the rest of the last plan, then hold still
+            plans[0] = np.concatenate([prev[1:], prev[-1:] * [1.0, 0.0]])
+        scores = []
+        for plan in plans:
+            mujoco.mj_setState(m, d, saved, spec)
+            costs = []
+            for push, offset in plan:
+                for _ in range(args.k):
+                    control_step(sim, servo(sim, push, q0 + offset))
+                costs.append(cost(sim, args.lateral_weight))
+            scores.append(min(costs) + 0.3 * costs[-1])
+        prev = plans[int(np.argmin(scores))]
+        mujoco.mj_setState(m, d, saved, spec)
+        for _ in range(args.k):
+            a = servo(sim, prev[0, 0], q0 + prev[0, 1])
+            control_step(sim, a)
+            actions.append(a)
+            best = min(best, float(np.linalg.norm(head(sim) - sim.target)))
+        if dec % 5 == 0:
+            msg = {"decision": dec, "dist_mm": round(float(np.linalg.norm(head(sim) - sim.target)) * 1e3, 1)}
+            print(json.dumps({**msg, "best_mm": round(best * 1e3, 1), "s": round(time.time() - t0, 1)}))
+        if best <= args.success:
+            break
+    return np.array(actions), best
+
+
+def replay(sim: Sim, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Replay ``actions`` (T, 2) from reset. Returns head path (T, 3), distances (T,), final links (L, 3)."""
+    mujoco.mj_resetData(sim.scene.model, sim.data)
+    path = np.zeros((len(actions), 3))
+    for t, a in enumerate(actions):
+        control_step(sim, a)
+        path[t] = head(sim)
+    links = sim.data.geom_xpos[sim.scene.catheter_geoms].copy()
+    return path, np.linalg.norm(path - sim.target, axis=1), links
+
+
+def replay_env(path: str, impl: str) -> dict[str, float | int | None]:
+    """Replay a recorded JSON's actions in the jitted navigation env; returns distances (mm) and done step."""
+    import jax
+    import jax.numpy as jnp
+
+    import mjxcath
+
+    rec = json.load(open(path))
+    env = mjxcath.make(
+        "navigate",
+        phantom=rec["phantom"],
+        target=rec["target"],
+        physics=rec["physics"],
+        impl=impl,
+        insertion_noise=0.0,
+    )
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    dists, done_at = [], None
+    for t, a in enumerate(rec["actions"]):
+        state = step(state, jnp.asarray(a, jnp.float32))
+        dists.append(float(state.metrics["distance"]))
+        if done_at is None and bool(state.done):
+            done_at = t + 1
+    return {
+        "impl": impl,
+        "best_distance_mm": round(min(dists) * 1e3, 2),
+        "distance_at_last_step_mm": round(dists[-1] * 1e3, 2),
+        "first_done_step": done_at,
+    }
 
 
 def main(args: Args) -> None:
-    """Run the search and save the best program and its picture."""
-    ph = get_phantom(args.phantom)
-    phys = get_physics(args.physics)
-    sc = build_scene(cathsim(), ph, phys)
-    m, d = sc.model, mujoco.MjData(sc.model)
-    tgt = m.site_pos[sc.target_sites[args.target]].copy()
-    rq = sc.rotator_qpos
-    rv = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "rotator")]
-
-    def run(program: list[tuple[float, float, int]]) -> float:
-        mujoco.mj_resetData(m, d)
-        best = np.inf
-        for theta, push, n in program:
-            for _ in range(n):
-                d.ctrl[:] = [push, np.clip(2.0 * (theta - d.qpos[rq]) - 0.1 * d.qvel[rv], -1, 1)]
-                for _ in range(phys.substeps):
-                    mujoco.mj_step(m, d)
-                best = min(best, float(np.linalg.norm(d.site_xpos[sc.head_site] - tgt)))
-                if best <= args.success:
-                    return best
-        return best
-
-    rng = np.random.default_rng(args.seed)
-    results = []
-    for i in range(args.tries):
-        th1, th2 = rng.uniform(0, 2 * np.pi, 2)
-        n1, n2, p1 = int(rng.integers(20, 120)), int(rng.integers(0, 60)), float(rng.uniform(0.3, 1.0))
-        prog = [(th1, 0.0, 100), (th1, p1, n1), (th1, -1.0, n2), (th2, 0.0, 30), (th2, 1.0, 150)]
-        results.append((run(prog), prog))
-        print(json.dumps({"try": i, "best_mm": round(results[-1][0] * 1e3, 1)}), flush=True)
-    best, prog = min(results, key=lambda r: r[0])
-    run(prog)
-    print(json.dumps({"phantom": args.phantom, "best_mm": round(best * 1e3, 1), "program": prog}))
-    links = d.geom_xpos[sc.catheter_geoms] * 1e3
+    """Search, replay, save the actions and the picture (or only replay a JSON in the env)."""
+    if args.replay_env:
+        print(json.dumps(replay_env(args.replay_env, args.env_impl)))
+        return
+    sim = make_sim(args.phantom, args.target, args.physics)
+    t0 = time.time()
+    actions, best = search(sim, args)
+    wall = time.time() - t0
+    path, dist, links = replay(sim, actions)
+    control_dt = sim.scene.physics.control_dt
+    hit = np.flatnonzero(dist <= args.success)
+    result = {
+        "phantom": args.phantom,
+        "target": args.target,
+        "physics": args.physics,
+        "seed": args.seed,
+        "search": {"k": args.k, "n": args.n, "h": args.h, "lateral_weight": args.lateral_weight},
+        "search_wall_s": round(wall, 1),
+        "control_dt": control_dt,
+        "steps": len(actions),
+        "best_distance_mm": round(float(dist.min()) * 1e3, 2),
+        "final_distance_mm": round(float(dist[-1]) * 1e3, 2),
+        "first_success_step": int(hit[0]) + 1 if len(hit) else None,
+        "simulated_s": round(len(actions) * control_dt, 3),
+        "actions": np.round(actions, 6).tolist(),
+    }
+    if args.replay_physics:
+        rsim = make_sim(args.phantom, args.target, args.replay_physics)
+        _, rdist, _ = replay(rsim, np.round(actions, 6))
+        result["replay"] = {
+            "physics": args.replay_physics,
+            "best_distance_mm": round(float(rdist.min()) * 1e3, 2),
+            "final_distance_mm": round(float(rdist[-1]) * 1e3, 2),
+        }
+    print(json.dumps({k: v for k, v in result.items() if k != "actions"}))
+    with open(args.json_out.format(phantom=args.phantom), "w") as f:
+        json.dump(result, f)
     fig, ax = plt.subplots(figsize=(6, 6))
-    v = ph.visual_vertices * 1e3
-    ax.plot(v[:, 0], v[:, 1], ",", color="0.7")
-    ax.plot(links[:, 0], links[:, 1], "-", color="b", lw=2, label="catheter")
-    ax.plot(tgt[0] * 1e3, tgt[1] * 1e3, "go", ms=10, label=args.target)
+    v = sim.scene.phantom.visual_vertices * 1e3
+    ax.plot(v[:, 0], v[:, 1], ",", color="0.75")
+    ax.plot(path[:, 0] * 1e3, path[:, 1] * 1e3, "-", color="orange", lw=1, label="head path")
+    ax.plot(links[:, 0] * 1e3, links[:, 1] * 1e3, "-", color="b", lw=2, label="catheter (last step)")
+    ax.plot(sim.target[0] * 1e3, sim.target[1] * 1e3, "go", ms=8, label=f"{args.target} target")
+    ax.add_patch(plt.Circle(sim.target[:2] * 1e3, args.success * 1e3, color="g", fill=False))
     ax.set_aspect("equal")
-    ax.set_title(f"{args.phantom}: best head-target distance {best * 1e3:.1f} mm")
-    ax.legend()
-    fig.savefig(f"{args.out}/scripted_{args.phantom}.png", dpi=80)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(
+        f"{args.phantom}: closest head-target {dist.min() * 1e3:.1f} mm, "
+        f"{len(actions)} steps ({len(actions) * control_dt:.2f} s)"
+    )
+    ax.legend(loc="lower left", fontsize=8)
+    fig.savefig(args.png_out.format(phantom=args.phantom), dpi=80)
 
 
 if __name__ == "__main__":

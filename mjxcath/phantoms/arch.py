@@ -88,8 +88,10 @@ class ArchParams:
     """LCCA lumen radius (life size; ~7 mm diameter)."""
     r_lsa: float = 0.0045
     """LSA lumen radius (life size; ~9 mm diameter)."""
-    bca_at: float = 108.0
-    """BCA origin on the arch (ellipse parameter angle, degrees)."""
+    bca_at: float = 96.0
+    """BCA origin on the arch (ellipse parameter angle, degrees; 96 rather than the first layout's 108 puts
+    the BCA ostium where the stiff wire, pivoting on the inner curvature, meets the outer wall:
+    ``scripts/scripted_bca.py`` then reaches the target, see docs/PHANTOMS.md)."""
     lcca_at: float = 86.0
     """LCCA origin on the arch (degrees)."""
     lsa_at: float = 50.0
