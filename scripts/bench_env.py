@@ -9,6 +9,9 @@ that overflowed says so in its row). Optionally measures the CPU baseline on the
 
 from __future__ import annotations
 
+import sys as _sys
+_sys.path.insert(0, __import__('os').path.dirname(__file__))
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 import argparse
 import json
 import os
@@ -171,7 +174,7 @@ def main() -> None:
     p.add_argument("--markdown", default=None, help="append a Markdown table to this file")
     p.add_argument("--fail-on-overflow", action="store_true", help="exit 1 if contacts overflowed")
     args = p.parse_args()
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    set_cpu_xla_flags()
 
     rows = []
     for b in args.batch_sizes:

@@ -9,6 +9,9 @@ the numpy policy's actions on the env's first observation are compared with the 
 
 from __future__ import annotations
 
+import sys as _sys
+_sys.path.insert(0, __import__('os').path.dirname(__file__))
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 import argparse
 import json
 import os
@@ -23,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="output file (default RUN_DIR/policy.npz)")
     p.add_argument("--check", action="store_true", help="compare NumpyPolicy with the JAX policy")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    set_cpu_xla_flags()
 
     import jax
     import numpy as np

@@ -27,10 +27,12 @@ bench)
   ;;
 train*)
   phantom=arch${1#train}
-  common=(--phantom "$phantom" --target bca --obs-type pixels --num-envs 1024 --total-steps 600000 --no-progress-bar --eval-every 200000)
-  run 280 "ddpg_$phantom" python scripts/train_mjx.py --algo ddpg "${common[@]}" --updates-per-iteration 8 --name "ddpg_${phantom}_bca_s0"
-  run 280 "ppo_$phantom" python scripts/train_mjx.py --algo ppo "${common[@]}" --name "ppo_${phantom}_bca_s0"
-  tar czf "$OUT/runs_$phantom.tgz" --exclude=checkpoints --exclude=tb runs 2>/dev/null
+  common=(--phantom "$phantom" --target bca --obs-type pixels --num-envs 1024 --total-steps 600000 --no-progress-bar --eval-every "${EVAL_EVERY:-200000}")
+  run "${DDPG_LIMIT:-420}" "ddpg_$phantom" python scripts/train_mjx.py --algo ddpg "${common[@]}" --updates-per-iteration 8 --env-kw njmax=2000 --name "ddpg_${phantom}_bca_s0"
+  # policy.npz is ~20 MB: split it to come back through the 16 MiB-per-file limit
+  split -b 15M -d "runs/ddpg_${phantom}_bca_s0/policy.npz" "$OUT/ddpg_${phantom}_policy.npz.part" 2>/dev/null
+  [ "${SKIP_PPO:-0}" = 1 ] || run 280 "ppo_$phantom" python scripts/train_mjx.py --algo ppo "${common[@]}" --name "ppo_${phantom}_bca_s0"
+  tar czf "$OUT/runs_$phantom.tgz" --exclude=checkpoints --exclude=tb --exclude=policy.npz runs 2>/dev/null
   ;;
 esac
 ls -la "$OUT" >> "$log"

@@ -6,6 +6,9 @@
 
 from __future__ import annotations
 
+import sys as _sys
+_sys.path.insert(0, __import__('os').path.dirname(__file__))
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 import argparse
 import os
 import time
@@ -21,7 +24,7 @@ def main() -> None:
     p.add_argument("--physics", default=None, help="default: cathsim on GPU, cathsim_nofluid on CPU")
     p.add_argument("--impl", default=None, choices=[None, "jax", "warp"])
     args = p.parse_args()
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    set_cpu_xla_flags()
     import jax
     import jax.numpy as jnp
 

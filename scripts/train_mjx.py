@@ -14,6 +14,9 @@ On a CPU-only machine, ``--num-envs`` defaults to a small number (a notice is pr
 
 from __future__ import annotations
 
+import sys as _sys
+_sys.path.insert(0, __import__('os').path.dirname(__file__))
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 import argparse
 import dataclasses
 import json
@@ -123,7 +126,7 @@ def build_env(run_args: dict[str, Any], num_envs: int) -> Any:
 def main(argv: list[str] | None = None) -> int:
     """Parse options, build envs, train (or resume), export ``policy.npz``."""
     argv = sys.argv[1:] if argv is None else argv
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    set_cpu_xla_flags()
     os.environ.setdefault("MUJOCO_GL", "egl")
     args, rest = script_parser().parse_known_args(argv)
 

@@ -62,6 +62,11 @@ class NavConfig:
     preset and phantom, else warp)."""
     num_envs: int = 1
     """How many envs will be vmapped together; sizes MJX-warp's contact pool (summed over envs)."""
+    naconmax_per_env: int | None = None
+    """MJX-warp contact capacity per env; None: the physics preset's."""
+    njmax: int | None = None
+    """MJX-warp constraint rows per env; None: the physics preset's. Overflow drops contacts (counted in
+    ``metrics["contact_overflow"]``): raise it if that metric is ever nonzero."""
     delta: float = 0.008
     """Success radius (m): paper 8 mm."""
     max_episode_steps: int = 2000
@@ -135,6 +140,9 @@ class CatheterNavigation(Env):
         cath = catheter if catheter is not None else sim_cath
         phan = phantom if phantom is not None else get_phantom(config.phantom)
         phys = physics if physics is not None else sim_phys
+        capacity = {k: getattr(config, k) for k in ("naconmax_per_env", "njmax") if getattr(config, k) is not None}
+        if capacity:
+            phys = dataclasses.replace(phys, **capacity)
         self.impl = config.impl if config.impl is not None else choose_impl(phys, phan, cath)
         check_backend(phys, self.impl, has_mesh_walls=bool(phan.meshes), requires_impl=phan.requires_impl)
         self.target_name = config.target if config.target is not None else next(iter(phan.targets))
@@ -357,7 +365,8 @@ class CatheterNavigation(Env):
             first = jnp.concatenate([jnp.ones(1, bool), cid[1:] != cid[:-1]]) & wall
             group = jnp.cumsum(first) - 1
             per_contact = jax.ops.segment_sum(force, jnp.where(wall, group, njmax), num_segments=njmax + 1)[:-1]
-            overflow = (impl.overflow != 0) | (impl.nefc > njmax)
+            # a full constraint table means rows were (or may have been) dropped
+            overflow = (impl.overflow != 0) | (impl.nefc >= njmax)
             return force.sum(), per_contact.max(), first.sum(), overflow
         con = impl.contact
         rows_per = jnp.where(con.dim > 1, 2 * (con.dim - 1), 1)
