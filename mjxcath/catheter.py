@@ -107,7 +107,9 @@ def cathsim() -> CatheterConfig:
 
 def tiny(num_links: int = 6, num_tip_links: int = 2, **overrides) -> CatheterConfig:
     """A short wire with the same link geometry, for fast CPU tests."""
-    return dataclasses.replace(CatheterConfig(), num_links=num_links, num_tip_links=num_tip_links, **overrides)
+    return dataclasses.replace(
+        CatheterConfig(), num_links=num_links, num_tip_links=num_tip_links, **overrides
+    )
 
 
 CATHETER_PRESETS = {"cathsim": cathsim, "tiny": tiny}

@@ -43,12 +43,15 @@ class PhysicsConfig:
     """Contact dimensionality (1: frictionless)."""
     naconmax_per_env: int = 400
     """Contact capacity per env for ``impl="warp"`` (MJX sums it over all envs)."""
-    njmax: int = 600
-    """Constraint rows per env for ``impl="warp"``."""
+    njmax: int = 2000
+    """Constraint rows per env for ``impl="warp"``. 600 overflowed while DDPG trained on arch1 (the wire
+    pressed into the wall makes hundreds of contacts with the 4 mm margin); 2000 did not."""
 
     def __post_init__(self) -> None:
         if self.timestep <= 0 or self.substeps < 1:
-            raise ValueError(f"PhysicsConfig needs timestep > 0 and substeps >= 1, got {self.timestep}, {self.substeps}")
+            raise ValueError(
+                f"PhysicsConfig needs timestep > 0 and substeps >= 1, got {self.timestep}, {self.substeps}"
+            )
 
     @property
     def control_dt(self) -> float:

@@ -126,7 +126,9 @@ def build_scene(catheter: CatheterConfig, phantom: Phantom, physics: PhysicsConf
         rgba=[0.85, 0.75, 0.75, 0.6],
     )
     for name, pos in phantom.targets.items():
-        spec.worldbody.add_site(name=name, pos=np.asarray(pos, float), size=[0.002, 0, 0], rgba=[0, 1, 0, 0.6])
+        spec.worldbody.add_site(
+            name=name, pos=np.asarray(pos, float), size=[0.002, 0, 0], rgba=[0, 1, 0, 0.6]
+        )
     cam = spec.worldbody.add_camera(name="top_camera")
     cam.pos = default_camera_pos(phantom)
     cam.quat = [1.0, 0.0, 0.0, 0.0]

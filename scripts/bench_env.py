@@ -10,8 +10,8 @@ that overflowed says so in its row). Optionally measures the CPU baseline on the
 from __future__ import annotations
 
 import sys as _sys
-_sys.path.insert(0, __import__('os').path.dirname(__file__))
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+
+_sys.path.insert(0, __import__("os").path.dirname(__file__))
 import argparse
 import json
 import os
@@ -19,6 +19,8 @@ import platform
 import subprocess
 import sys
 import time
+
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 
 
 def _machine() -> str:
@@ -30,8 +32,12 @@ def _machine() -> str:
 
 def _commit() -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+        )
         return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -123,8 +129,13 @@ def bench_cpu(args) -> list[dict]:
         mujoco.mj_step(m, d)
     single = n / (time.perf_counter() - t0)
     rows = [
-        {"backend": "mujoco-c 1 thread", "batch": 1, "obs": "-", "physics_steps_per_s": single,
-         "control_steps_per_s": single / phys.substeps}
+        {
+            "backend": "mujoco-c 1 thread",
+            "batch": 1,
+            "obs": "-",
+            "physics_steps_per_s": single,
+            "control_steps_per_s": single / phys.substeps,
+        }
     ]
     nthread = os.cpu_count() or 1
     nbatch = nthread * 2
@@ -139,15 +150,24 @@ def bench_cpu(args) -> list[dict]:
     mujoco.rollout.rollout(m, datas, np.repeat(state0[None], nbatch, axis=0), controls)
     multi = nbatch * (n // 2) / (time.perf_counter() - t0)
     rows.append(
-        {"backend": f"mujoco.rollout {nthread} threads", "batch": nbatch, "obs": "-", "physics_steps_per_s": multi,
-         "control_steps_per_s": multi / phys.substeps}
+        {
+            "backend": f"mujoco.rollout {nthread} threads",
+            "batch": nbatch,
+            "obs": "-",
+            "physics_steps_per_s": multi,
+            "control_steps_per_s": multi / phys.substeps,
+        }
     )
     return rows
 
 
 def to_markdown(rows: list[dict], header: str) -> str:
-    lines = [header, "", "| backend | envs | obs | control steps/s | physics steps/s | ms / batched step | compile s | overflow steps | mean contacts |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        header,
+        "",
+        "| backend | envs | obs | control steps/s | physics steps/s | ms / batched step | compile s | overflow steps | mean contacts |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         lines.append(
             f"| {r['backend']} | {r['batch']} | {r['obs']} | {r['control_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} | "
@@ -168,7 +188,9 @@ def main() -> None:
     p.add_argument("--impl", default=None, choices=[None, "jax", "warp"])
     p.add_argument("--obs", default="state", choices=["state", "pixels", "both"])
     p.add_argument("--max-episode-steps", type=int, default=2000)
-    p.add_argument("--cpu-baseline", action="store_true", help="also time MuJoCo C (1 thread) and mujoco.rollout")
+    p.add_argument(
+        "--cpu-baseline", action="store_true", help="also time MuJoCo C (1 thread) and mujoco.rollout"
+    )
     p.add_argument("--cpu-steps", type=int, default=300, help="physics steps for the CPU baseline")
     p.add_argument("--json", default=None, help="write the rows as JSON here")
     p.add_argument("--markdown", default=None, help="append a Markdown table to this file")
@@ -186,7 +208,9 @@ def main() -> None:
             print(json.dumps(r), flush=True)
             rows.append(r)
     header = (
-        f"### {args.phantom} / " + (f"sim preset `{args.sim}`" if args.sim else f"{args.catheter} catheter / physics `{args.physics}`") + "\n\n"
+        f"### {args.phantom} / "
+        + (f"sim preset `{args.sim}`" if args.sim else f"{args.catheter} catheter / physics `{args.physics}`")
+        + "\n\n"
         f"Machine: {_machine()}. Commit `{_commit()}`. Command: `python {' '.join(sys.argv)}`. "
         f"Timed: {args.steps} control steps per batch (random actions, auto-reset on), compile excluded."
     )

@@ -10,12 +10,14 @@ the numpy policy's actions on the env's first observation are compared with the 
 from __future__ import annotations
 
 import sys as _sys
-_sys.path.insert(0, __import__('os').path.dirname(__file__))
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+
+_sys.path.insert(0, __import__("os").path.dirname(__file__))
 import argparse
 import json
 import os
 import sys
+
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,17 +1,18 @@
 """Roll out a batch of navigation envs with a scripted push/rotate policy and print the metrics.
 
-    python scripts/rollout_demo.py                       # built-in test phantom, defaults for this machine
-    python scripts/rollout_demo.py --num-envs 1024 --catheter tiny --impl jax
+python scripts/rollout_demo.py                       # built-in test phantom, defaults for this machine
+python scripts/rollout_demo.py --num-envs 1024 --catheter tiny --impl jax
 """
 
 from __future__ import annotations
 
 import sys as _sys
-_sys.path.insert(0, __import__('os').path.dirname(__file__))
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+
+_sys.path.insert(0, __import__("os").path.dirname(__file__))
 import argparse
-import os
 import time
+
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 
 
 def main() -> None:
@@ -32,7 +33,9 @@ def main() -> None:
 
     gpu = jax.default_backend() == "gpu"
     if not gpu and (args.num_envs is None or args.catheter is None):
-        print("note: no GPU found; using a small CPU configuration (pass --num-envs/--catheter/--physics to change)")
+        print(
+            "note: no GPU found; using a small CPU configuration (pass --num-envs/--catheter/--physics to change)"
+        )
     n = args.num_envs or (1024 if gpu else 16)
     steps = args.steps or (200 if gpu else 30)
     env = mjxcath.make(
@@ -44,7 +47,9 @@ def main() -> None:
         impl=args.impl,
         num_envs=n,
     )
-    print(f"env: phantom={args.phantom} target={env.target_name} impl={env.impl} nv={env.mj_model.nv} envs={n}")
+    print(
+        f"env: phantom={args.phantom} target={env.target_name} impl={env.impl} nv={env.mj_model.nv} envs={n}"
+    )
 
     @jax.jit
     def rollout(state):
@@ -64,10 +69,14 @@ def main() -> None:
     state, metrics = compiled(state)
     jax.block_until_ready(state.obs)
     t2 = time.perf_counter()
-    print(f"compile {t1 - t0:.1f} s; {steps} steps x {n} envs in {t2 - t1:.2f} s = {steps * n / (t2 - t1):,.0f} control steps/s")
+    print(
+        f"compile {t1 - t0:.1f} s; {steps} steps x {n} envs in {t2 - t1:.2f} s = {steps * n / (t2 - t1):,.0f} control steps/s"
+    )
     for k in sorted(metrics):
         v = metrics[k]
-        print(f"  {k:20s} mean {float(v.mean()):10.4f}   last-step mean {float(v[-1].mean()):10.4f}   max {float(v.max()):10.4f}")
+        print(
+            f"  {k:20s} mean {float(v.mean()):10.4f}   last-step mean {float(v[-1].mean()):10.4f}   max {float(v.max()):10.4f}"
+        )
 
 
 if __name__ == "__main__":

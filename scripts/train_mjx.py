@@ -15,14 +15,16 @@ On a CPU-only machine, ``--num-envs`` defaults to a small number (a notice is pr
 from __future__ import annotations
 
 import sys as _sys
-_sys.path.insert(0, __import__('os').path.dirname(__file__))
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+
+_sys.path.insert(0, __import__("os").path.dirname(__file__))
 import argparse
 import dataclasses
 import json
 import os
 import sys
 from typing import Any
+
+from _xla_env import set_cpu_xla_flags  # noqa: E402
 
 CPU_NUM_ENVS = 8
 CPU_TOTAL_STEPS = 2048

@@ -10,7 +10,9 @@ from mjxcath.physics import UnsupportedOptionError, check_backend, get_physics
 
 
 def _scene(catheter=None, physics="cathsim"):
-    return mjxcath.build_scene(catheter or mjxcath.cathsim(), mjxcath.get_phantom("tube"), get_physics(physics))
+    return mjxcath.build_scene(
+        catheter or mjxcath.cathsim(), mjxcath.get_phantom("tube"), get_physics(physics)
+    )
 
 
 def test_cathsim_catheter_parameters():
@@ -70,7 +72,11 @@ def test_cathsim_physics_options():
     o = m.opt
     assert o.timestep == pytest.approx(0.004) and mjxcath.get_physics("cathsim").substeps == 3
     assert o.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    assert o.solver == mujoco.mjtSolver.mjSOL_NEWTON and o.iterations == 100 and o.tolerance == pytest.approx(1e-8)
+    assert (
+        o.solver == mujoco.mjtSolver.mjSOL_NEWTON
+        and o.iterations == 100
+        and o.tolerance == pytest.approx(1e-8)
+    )
     assert o.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and o.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
     assert o.density == pytest.approx(1055.0) and o.viscosity == pytest.approx(0.004)
     np.testing.assert_allclose(o.gravity, [0, 0, -9.81])

@@ -36,7 +36,9 @@ def test_reset_is_deterministic_and_perturbs_insertion(env, fns):
     assert len({tuple(np.round(p, 9)) for p in np.asarray(s1.data.mocap_pos[:, 0])}) == B
     # head sits at the displaced insertion point, straight wire
     head = np.asarray(s1.data.site_xpos[:, env.scene.head_site])
-    np.testing.assert_allclose(head - env.scene.phantom.insertion_pos, np.asarray(s1.data.mocap_pos[:, 0]) - mount, atol=1e-6)
+    np.testing.assert_allclose(
+        head - env.scene.phantom.insertion_pos, np.asarray(s1.data.mocap_pos[:, 0]) - mount, atol=1e-6
+    )
     assert s1.obs.shape == (B, env.state_obs_size) and s1.obs.dtype == jnp.float32
     assert np.all(np.asarray(s1.done) == 0) and np.all(np.asarray(s1.info["steps"]) == 0)
 
@@ -111,10 +113,11 @@ def test_diverged_env_is_reset_without_touching_others(env, fns):
         (np.zeros(2, np.int32), TypeError, "floating-point"),
     ],
 )
-def test_bad_action_raises_clear_error(env, action, err, match):
-    s = env.reset(jax.random.PRNGKey(0))
+def test_bad_action_raises_clear_error(env, fns, action, err, match):
+    reset, _, _ = fns
+    s = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(0), B)))
     with pytest.raises(err, match=match):
-        env.step(s, action)
+        jax.jit(env.step)(s, action)  # the shape/dtype check runs at trace time, before any physics
 
 
 def test_success_terminates_with_bonus():

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+
 import mjxcath
 
 STEPS = 100
@@ -46,7 +47,9 @@ def run_parity(env: mjxcath.CatheterNavigation) -> tuple[np.ndarray, int]:
 )
 def test_head_matches_mujoco_c(impl, physics):
     # the full test tube (16 staves a ring): MuJoCo C and MJX agree on which staves the wire touches
-    env = mjxcath.make("navigate", impl=impl, catheter="tiny", physics=physics, phantom="tube", insertion_noise=0.0)
+    env = mjxcath.make(
+        "navigate", impl=impl, catheter="tiny", physics=physics, phantom="tube", insertion_noise=0.0
+    )
     errs, most_contacts = run_parity(env)
     assert most_contacts > 0, "the scripted sequence must touch the wall"
     assert errs[-1] < 1e-4, f"head differs from MuJoCo C by {errs[-1]:.2e} m after {STEPS} control steps"

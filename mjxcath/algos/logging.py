@@ -10,9 +10,8 @@
 
 from __future__ import annotations
 
-import math
-
 import csv
+import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence

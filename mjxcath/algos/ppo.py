@@ -636,7 +636,7 @@ def train(
         checkpoint.save_config(run_dir, config, ALGO)
         checkpointer = checkpoint.Checkpointer(run_dir, max_to_keep=config.checkpoints_to_keep)
         if resume and checkpointer.latest_step() is not None:
-            ts = _from_checkpointable(checkpointer.restore(_to_checkpointable(ts)), ts)
+            ts = checkpointer.restore(ts)
     # distinct buffers for every leaf (init shares some zero arrays), so the state can be donated
     ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t))(ts)
     step_fn = make_train_iteration(env, networks, config, optimizer, donate=True)
@@ -654,7 +654,7 @@ def train(
             if progress_fn is not None:
                 progress_fn(after, metrics)
             if checkpointer is not None and (_crossed(before, after, config.checkpoint_every) or last):
-                checkpointer.save(after, _to_checkpointable(ts))
+                checkpointer.save(after, ts)
     finally:
         if checkpointer is not None:
             checkpointer.close()
@@ -664,25 +664,9 @@ def train(
     return deterministic_policy_params(config, params, example_obs), metrics
 
 
-# Orbax cannot save zero-size arrays, and mjx.Data has some (e.g. ``act`` without stateful actuators): they
-# are stored as one-element placeholders and rebuilt from the target's shapes on restore. Move these two
-# helpers into ``mjxcath.algos.checkpoint`` (DDPG needs them for the catheter env too), then delete them here.
-
-
-def _to_checkpointable(tree: Any) -> Any:
-    """``tree`` with every zero-size array leaf replaced by a ``(1,)`` zero of its dtype."""
-    return jax.tree.map(lambda x: jnp.zeros((1,), x.dtype) if np.size(x) == 0 else x, tree)
-
-
-def _from_checkpointable(restored: Any, target: Any) -> Any:
-    """Undo ``_to_checkpointable``: zero-size leaves of ``target`` replace their placeholders."""
-    return jax.tree.map(lambda r, t: jnp.zeros(t.shape, t.dtype) if np.size(t) == 0 else r, restored, target)
-
-
 def restore_train_state(run_dir: str, target: TrainState, step: int | None = None) -> TrainState:
     """The training state checkpointed at ``step`` (default newest) in ``run_dir``, shaped like ``target``."""
-    restored = checkpoint.restore_checkpoint(run_dir, _to_checkpointable(target), step)
-    return _from_checkpointable(restored, target)
+    return checkpoint.restore_checkpoint(run_dir, target, step)
 
 
 def _example_obs(env: Env) -> Observation:

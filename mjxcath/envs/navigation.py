@@ -25,7 +25,6 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from mujoco import mjx
 
 from mjxcath.catheter import CATHETER_PRESETS, CatheterConfig
@@ -92,7 +91,9 @@ class NavConfig:
         if self.num_envs < 1 or self.frame_stack < 1 or self.image_size < 8:
             raise ValueError("NavConfig needs num_envs >= 1, frame_stack >= 1 and image_size >= 8")
         if self.catheter not in CATHETER_PRESETS:
-            raise ValueError(f"unknown catheter preset {self.catheter!r}; presets: {sorted(CATHETER_PRESETS)}")
+            raise ValueError(
+                f"unknown catheter preset {self.catheter!r}; presets: {sorted(CATHETER_PRESETS)}"
+            )
 
 
 # impl="jax" has no broadphase: it compiles every catheter-link x wall-geom pair; beyond this many pairs (or a long
@@ -140,7 +141,9 @@ class CatheterNavigation(Env):
         cath = catheter if catheter is not None else sim_cath
         phan = phantom if phantom is not None else get_phantom(config.phantom)
         phys = physics if physics is not None else sim_phys
-        capacity = {k: getattr(config, k) for k in ("naconmax_per_env", "njmax") if getattr(config, k) is not None}
+        capacity = {
+            k: getattr(config, k) for k in ("naconmax_per_env", "njmax") if getattr(config, k) is not None
+        }
         if capacity:
             phys = dataclasses.replace(phys, **capacity)
         self.impl = config.impl if config.impl is not None else choose_impl(phys, phan, cath)
@@ -165,7 +168,11 @@ class CatheterNavigation(Env):
             from mjxcath.render import TopViewRenderer  # optional heavy dependency of pixel obs
 
             self._renderer = TopViewRenderer(
-                m, phan, width=config.image_size, height=config.image_size, catheter_geoms=self.scene.catheter_geoms
+                m,
+                phan,
+                width=config.image_size,
+                height=config.image_size,
+                catheter_geoms=self.scene.catheter_geoms,
             )
 
     # ------------------------------------------------------------------ contract
@@ -188,9 +195,11 @@ class CatheterNavigation(Env):
     def observation_shape(self) -> Any:
         """Shape of one observation."""
         img = (self.config.image_size, self.config.image_size, self.config.frame_stack)
-        return {"state": (self.state_obs_size,), "pixels": img, "both": {"pixels": img, "state": (self.state_obs_size,)}}[
-            self.config.obs_type
-        ]
+        return {
+            "state": (self.state_obs_size,),
+            "pixels": img,
+            "both": {"pixels": img, "state": (self.state_obs_size,)},
+        }[self.config.obs_type]
 
     @property
     def target_pos(self) -> jax.Array:
@@ -243,7 +252,9 @@ class CatheterNavigation(Env):
         done = terminated | truncated
 
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        metrics = self._metrics(d, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success))
+        metrics = self._metrics(
+            d, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
+        )
         metrics["reward/distance"] = jnp.where(success, 0.0, reward).astype(jnp.float32)
         obs, render_state = self._observe(d, state.info.get("render_state"))
         # a diverged state must not leak into observations: keep the last finite ones
@@ -277,7 +288,9 @@ class CatheterNavigation(Env):
             )
         action = jnp.asarray(action)
         if not jnp.issubdtype(action.dtype, jnp.floating):
-            raise TypeError(f"action must be a floating-point array of shape ({self.action_size},); got {action.dtype}")
+            raise TypeError(
+                f"action must be a floating-point array of shape ({self.action_size},); got {action.dtype}"
+            )
         return action
 
     def _reset_data(self, k_dir: jax.Array, k_rad: jax.Array):
@@ -364,7 +377,9 @@ class CatheterNavigation(Env):
             # rows of one contact are consecutive: group them by changes of the contact id
             first = jnp.concatenate([jnp.ones(1, bool), cid[1:] != cid[:-1]]) & wall
             group = jnp.cumsum(first) - 1
-            per_contact = jax.ops.segment_sum(force, jnp.where(wall, group, njmax), num_segments=njmax + 1)[:-1]
+            per_contact = jax.ops.segment_sum(force, jnp.where(wall, group, njmax), num_segments=njmax + 1)[
+                :-1
+            ]
             # a full constraint table means rows were (or may have been) dropped
             overflow = (impl.overflow != 0) | (impl.nefc >= njmax)
             return force.sum(), per_contact.max(), first.sum(), overflow

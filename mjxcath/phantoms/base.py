@@ -40,7 +40,9 @@ class WallGeoms:
             if np.shape(arr) != (n, width):
                 raise ValueError(f"WallGeoms.{name} must have shape ({n}, {width}), got {np.shape(arr)}")
         if self.type == "mesh" and len(self.mesh) != n:
-            raise ValueError(f"WallGeoms of type 'mesh' need one mesh name per geom ({n}), got {len(self.mesh)}")
+            raise ValueError(
+                f"WallGeoms of type 'mesh' need one mesh name per geom ({n}), got {len(self.mesh)}"
+            )
 
     def __len__(self) -> int:
         return len(self.pos)
@@ -87,7 +89,9 @@ class Phantom:
         if d.shape != (3,) or not np.isclose(np.linalg.norm(d), 1.0, atol=1e-6):
             raise ValueError(f"Phantom.insertion_dir must be a unit 3-vector, got {self.insertion_dir!r}")
         if np.shape(self.insertion_pos) != (3,):
-            raise ValueError(f"Phantom.insertion_pos must have shape (3,), got {np.shape(self.insertion_pos)}")
+            raise ValueError(
+                f"Phantom.insertion_pos must have shape (3,), got {np.shape(self.insertion_pos)}"
+            )
         if not self.targets:
             raise ValueError("Phantom.targets must name at least one target")
         for block in self.walls:
