@@ -141,3 +141,13 @@ def test_env_state_checkpoint_roundtrip(env, fns, tmp_path):
     ckpt.close()
     for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_autoreset_candidate_matches_full_reset(env):
+    """The cheap auto-reset (shifted initial kinematics, no per-env forward) gives reset()'s observation."""
+    key = jax.random.PRNGKey(11)
+    full = jax.jit(env.reset)(key)
+    data, obs, _ = jax.jit(env._autoreset_candidate)(key)
+    np.testing.assert_allclose(np.asarray(obs), np.asarray(full.obs), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(data.mocap_pos), np.asarray(full.data.mocap_pos))
+    np.testing.assert_array_equal(np.asarray(data.qpos), np.asarray(full.data.qpos))

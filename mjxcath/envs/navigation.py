@@ -261,9 +261,9 @@ class CatheterNavigation(Env):
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
 
         rng, k_reset = jax.random.split(state.info["rng"])
-        reset_state = self.reset(k_reset)
-        data = d.where(done, reset_state.data)
-        next_obs = jax.tree.map(lambda r, o: jnp.where(done, r, o), reset_state.obs, obs)
+        reset_data, reset_obs, reset_render_state = self._autoreset_candidate(k_reset)
+        data = d.where(done, reset_data)
+        next_obs = jax.tree.map(lambda r, o: jnp.where(done, r, o), reset_obs, obs)
         info = {
             "rng": rng,
             "steps": jnp.where(done, 0, steps).astype(jnp.int32),
@@ -274,7 +274,7 @@ class CatheterNavigation(Env):
         if render_state is not None:
             if diverged is not None:
                 render_state = jnp.where(diverged, state.info["render_state"], render_state)
-            info["render_state"] = jnp.where(done, reset_state.info["render_state"], render_state)
+            info["render_state"] = jnp.where(done, reset_render_state, render_state)
             info["final_render_state"] = render_state
         return State(data=data, obs=next_obs, reward=reward, done=f32(done), metrics=metrics, info=info)
 
@@ -293,13 +293,41 @@ class CatheterNavigation(Env):
             )
         return action
 
-    def _reset_data(self, k_dir: jax.Array, k_rad: jax.Array):
+    def _insertion_offset(self, k_dir: jax.Array, k_rad: jax.Array) -> jax.Array:
+        """Displacement of the insertion point: uniform in a ball of radius ``insertion_noise``."""
         direction = jax.random.normal(k_dir, (3,))
         direction = direction / jnp.maximum(jnp.linalg.norm(direction), 1e-12)
-        radius = self.config.insertion_noise * jax.random.uniform(k_rad) ** (1.0 / 3.0)
-        mocap_pos = self._data0.mocap_pos.at[self.scene.mount_mocap].set(self._mount0 + radius * direction)
-        d = self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+        return self.config.insertion_noise * jax.random.uniform(k_rad) ** (1.0 / 3.0) * direction
+
+    def _raw_reset_data(self, offset: jax.Array):
+        """Initial physics state with the mount displaced by ``offset``, before any kinematics."""
+        mocap_pos = self._data0.mocap_pos.at[self.scene.mount_mocap].set(self._mount0 + offset)
+        return self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+
+    def _reset_data(self, k_dir: jax.Array, k_rad: jax.Array):
+        d = self._raw_reset_data(self._insertion_offset(k_dir, k_rad))
         return mjx.forward(self._model_for(d), d)
+
+    def _autoreset_candidate(self, key: jax.Array):
+        """(data, obs, render state) of a new episode for auto-reset, without a per-env ``mjx.forward``.
+
+        A reset catheter is the straight initial wire translated rigidly by the insertion offset, so its geom and
+        site positions are the (unbatched, computed once per batch) initial kinematics plus the offset. The data
+        carries no kinematics: the next ``mjx.step`` recomputes them from qpos and mocap_pos. Same keys as
+        ``reset(key)``, and the same observation up to float rounding (tested).
+        """
+        _, k_dir, k_rad = jax.random.split(key, 3)
+        offset = self._insertion_offset(k_dir, k_rad)
+        d0 = self._raw_reset_data(jnp.zeros(3))
+        view = mjx.forward(self._model_for(d0), d0)  # depends on no batched input: computed once under vmap
+        cath = jnp.zeros(self.mj_model.ngeom, bool).at[self.scene.catheter_geoms].set(True)
+        geom_xpos = jnp.where(cath[:, None], view.geom_xpos + offset, view.geom_xpos)
+        site_xpos = view.site_xpos.at[self.scene.head_site].add(offset)
+        view = view.replace(
+            geom_xpos=geom_xpos.astype(view.geom_xpos.dtype), site_xpos=site_xpos.astype(view.site_xpos.dtype)
+        )
+        obs, render_state = self._observe(view, None)
+        return self._raw_reset_data(offset), obs, render_state
 
     def _model_for(self, d):
         """The MJX model for this env's insertion point.
