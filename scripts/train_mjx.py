@@ -10,6 +10,9 @@ lists them). Logs go to ``runs/<name>/`` (progress.csv, tb/, config.json, run_ar
 policy.npz). ``--resume RUN_DIR`` continues the run in RUN_DIR from its newest checkpoint with its saved
 config and env settings, ending with the same parameters as an uninterrupted run.
 On a CPU-only machine, ``--num-envs`` defaults to a small number (a notice is printed).
+Data-parallel training on the local devices of one host: ``--num-devices N`` (a config field; default 1,
+0 = all local devices) splits the env batch (``--num-envs`` must be divisible by N) across N devices with
+JAX sharding (``mjxcath.algos.sharding``); checkpoints restore with any device count.
 """
 
 from __future__ import annotations

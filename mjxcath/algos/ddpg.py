@@ -27,7 +27,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from mjxcath.algos import acting, replay
+from mjxcath.algos import acting, replay, sharding
 from mjxcath.algos.checkpoint import Checkpointer, load_config, save_config
 from mjxcath.algos.evaluation import make_evaluator
 from mjxcath.algos.export import export_policy
@@ -48,6 +48,8 @@ class DDPGConfig:
     """Env steps to train for (rounded up to whole iterations)."""
     num_envs: int = 1024
     """Parallel environments."""
+    num_devices: int = 1
+    """Devices to split the env batch across; 0 = all local devices (num_envs must be divisible by it)."""
     unroll_length: int = 1
     """Env steps per env per training iteration."""
     updates_per_iteration: int = 1
@@ -110,6 +112,10 @@ class DDPGConfig:
             raise ValueError(f"noise_type must be 'gaussian' or 'ou', got {self.noise_type!r}")
         if self.n_step < 1 or self.unroll_length < 1 or self.num_envs < 1:
             raise ValueError("n_step, unroll_length and num_envs must be >= 1")
+        if self.num_devices < 0:
+            raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
+        if self.num_devices > 0:
+            sharding.check_divisible(self.num_envs, self.num_devices)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -132,6 +138,9 @@ class DDPGConfig:
 
 
 CONFIG_CLASS = DDPGConfig
+
+#: TrainState fields holding per-env data -> their env axis (split across devices when num_devices > 1).
+DATA_PARALLEL_AXES: dict[str, int] = {"env_state": 0, "noise": 0, "stats": 0, "buffer": 1}
 
 
 @struct.dataclass
@@ -480,6 +489,13 @@ def train(
     learner = Learner.create(env, config)
     cfg = config
     ts = jax.jit(learner.init)(jax.random.PRNGKey(cfg.seed))
+    num_devices = sharding.resolve_num_devices(cfg.num_devices)
+    jit_kw: dict[str, Any] = {}
+    if num_devices > 1:  # data parallel: env axis split across devices, the rest replicated
+        mesh = sharding.make_mesh(num_devices)
+        shardings = sharding.train_state_shardings(ts, mesh, cfg.num_envs, DATA_PARALLEL_AXES)
+        ts = sharding.place(ts, shardings)
+        jit_kw = {"out_shardings": (shardings, sharding.replicated(mesh))}
     ckpt = None
     if run_dir is not None:
         save_config(run_dir, cfg, ALGO)
@@ -487,9 +503,12 @@ def train(
         if resume and ckpt.latest_step() is not None:
             ts = ckpt.restore(ts)
     # distinct buffers for every leaf (init shares arrays between params and targets), so donation works
-    ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t))(ts)
+    ts = jax.jit(
+        lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t),
+        **({"out_shardings": jit_kw["out_shardings"][0]} if jit_kw else {}),
+    )(ts)
     evaluator = make_evaluator(eval_env or env, learner.policy_apply, cfg.eval_episodes, cfg.eval_max_steps)
-    chunk_fn = jax.jit(learner.train_chunk, donate_argnums=0)
+    chunk_fn = jax.jit(learner.train_chunk, donate_argnums=0, **jit_kw)
 
     total = cfg.num_iterations
     log_k = cfg.every_iterations(cfg.log_every)
@@ -537,7 +556,8 @@ def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[Net
     _, cfg = load_config(run_dir, DDPGConfig)
     assert isinstance(cfg, DDPGConfig)
     learner = Learner.create(env, cfg)
-    abstract = jax.eval_shape(learner.init, jax.random.PRNGKey(cfg.seed))
+    # a single-device target, so checkpoints written with any num_devices restore here
+    abstract = sharding.on_default_device(jax.eval_shape(learner.init, jax.random.PRNGKey(cfg.seed)))
     ckpt = Checkpointer(run_dir, max_to_keep=None)
     try:
         ts = ckpt.restore(abstract, step)

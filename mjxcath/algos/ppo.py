@@ -36,7 +36,7 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as brax_ppo_networks
 from flax import struct
 
-from mjxcath.algos import acting, checkpoint, evaluation, export
+from mjxcath.algos import acting, checkpoint, evaluation, export, sharding
 from mjxcath.algos import logging as algo_logging
 from mjxcath.algos import networks as shared_networks
 from mjxcath.algos.logging import ProgressFn
@@ -58,6 +58,8 @@ class PPOConfig:
     """Environment steps (summed over envs) to train for; rounded up to whole iterations."""
     num_envs: int = 256
     """Vectorised environments stepped together."""
+    num_devices: int = 1
+    """Devices to split the env batch across; 0 = all local devices (num_envs must be divisible by it)."""
     unroll_length: int = 32
     """Steps per env per iteration; an iteration collects ``num_envs * unroll_length`` transitions."""
     num_minibatches: int = 8
@@ -119,6 +121,10 @@ class PPOConfig:
     def __post_init__(self) -> None:
         if min(self.num_envs, self.unroll_length, self.num_minibatches, self.num_epochs) < 1:
             raise ValueError("num_envs, unroll_length, num_minibatches and num_epochs must be >= 1")
+        if self.num_devices < 0:
+            raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
+        if self.num_devices > 0:
+            sharding.check_divisible(self.num_envs, self.num_devices)
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"num_envs * unroll_length = {self.batch_size} is not divisible by "
@@ -127,6 +133,9 @@ class PPOConfig:
 
 
 CONFIG_CLASS = PPOConfig
+
+#: TrainState fields holding per-env data -> their env axis (split across devices when num_devices > 1).
+DATA_PARALLEL_AXES: dict[str, int] = {"env_state": 0, "stats": 0}
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -494,13 +503,16 @@ def make_train_iteration(
     config: PPOConfig,
     optimizer: optax.GradientTransformation,
     donate: bool = False,
+    out_shardings: Any = None,
 ) -> Callable[[TrainState], tuple[TrainState, Metrics]]:
     """``train_iteration`` jitted with the env, networks, config and optimiser bound (traced once).
 
     ``donate``: reuse the input state's buffers for the output (the caller must not use the input again).
+    ``out_shardings``: if given, the jit ``out_shardings`` of ``(state, metrics)`` (data-parallel training).
     """
     fn = functools.partial(train_iteration, env=env, networks=networks, config=config, optimizer=optimizer)
-    return jax.jit(fn, donate_argnums=(0,) if donate else ())
+    kw = {} if out_shardings is None else {"out_shardings": out_shardings}
+    return jax.jit(fn, donate_argnums=(0,) if donate else (), **kw)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -631,6 +643,13 @@ def train(
     example_obs = _example_obs(env)
     networks = make_networks(env.observation_shape, env.action_size, config, example_obs)
     ts = init_train_state(env, networks, config, optimizer)
+    num_devices = sharding.resolve_num_devices(config.num_devices)
+    out_shardings = None
+    if num_devices > 1:  # data parallel: env axis split across devices, the rest replicated
+        mesh = sharding.make_mesh(num_devices)
+        shardings = sharding.train_state_shardings(ts, mesh, config.num_envs, DATA_PARALLEL_AXES)
+        ts = sharding.place(ts, shardings)
+        out_shardings = (shardings, sharding.replicated(mesh))
     checkpointer = None
     if run_dir is not None:
         checkpoint.save_config(run_dir, config, ALGO)
@@ -638,8 +657,9 @@ def train(
         if resume and checkpointer.latest_step() is not None:
             ts = checkpointer.restore(ts)
     # distinct buffers for every leaf (init shares some zero arrays), so the state can be donated
-    ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t))(ts)
-    step_fn = make_train_iteration(env, networks, config, optimizer, donate=True)
+    copy_kw = {} if out_shardings is None else {"out_shardings": out_shardings[0]}
+    ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t), **copy_kw)(ts)
+    step_fn = make_train_iteration(env, networks, config, optimizer, donate=True, out_shardings=out_shardings)
     evaluate = _make_evaluator(eval_env, networks, config)
     metrics: dict[str, float] = {}
     try:
