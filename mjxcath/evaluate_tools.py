@@ -1,0 +1,457 @@
+"""Evaluation of a deterministic policy with per-step trajectories: paper Table III metrics, filmstrips, 3-D views.
+
+Pipeline:
+  1. ``load_policy(npz)`` rebuilds the JAX ``PolicyNetwork`` from an exported ``policy.npz``.
+  2. ``rollout(env, policy_apply, params, config)`` runs ``num_episodes`` seeded episodes in parallel (one batch;
+     a jitted ``lax.scan`` chunk of ``chunk`` steps, looped on the host until every episode has ended or
+     ``max_steps`` steps ran) and returns a host-side ``Trajectory`` (every per-step metric, the head position,
+     optionally the pixel observations and qpos/mocap_pos for 3-D rendering).
+  3. ``episode_metrics(traj, dt)`` -> per-episode numbers (pure numpy, tested on hand-made trajectories);
+     ``summarize(ep)`` -> mean/std over episodes; ``markdown_table`` lays them out like the paper's Table III.
+
+Episode boundaries: step ``t`` belongs to an episode iff no ``done`` occurred before it (the terminal step
+counts). The env auto-resets on ``done``, so the data after a terminal step is the reset state: the head
+position, qpos and frame of the terminal step itself are not observable from the batched state, except the
+pixel observation (``info["final_obs"]``). The path length therefore sums the head's displacement over the
+episode's steps *before* the terminal step (at most one control step, <= ~8 mm at full push, is missing for
+episodes that end by success); episodes cut by ``max_steps`` lose nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxcath.algos.acting import batched_reset, batched_step
+from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
+from mjxcath.envs.base import Env
+
+PyTree = Any
+#: ``policy_apply(params, obs (E, ...)) -> actions (E, A)`` in [-1, 1].
+PolicyApply = Callable[[PyTree, PyTree], jax.Array]
+
+
+# ----------------------------------------------------------------------------------------------- policy
+def unflatten_params(flat: dict[str, np.ndarray]) -> dict[str, Any]:
+    """``{"a/b/kernel": x}`` -> ``{"params": {"a": {"b": {"kernel": x}}}}`` (inverse of ``export.flatten_params``)."""
+    root: dict[str, Any] = {}
+    for path, value in flat.items():
+        node = root
+        *parents, leaf = path.split("/")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = jnp.asarray(value)
+    return {"params": root}
+
+
+def load_policy(path: str) -> tuple[PolicyApply, PyTree, dict[str, Any]]:
+    """Rebuild the deterministic JAX policy of a ``policy.npz`` (``mjxcath-policy-v1``).
+
+    Returns:
+      ``(policy_apply, params, meta)`` with ``policy_apply(params, obs (E, ...)) -> (E, A)`` =
+      ``tanh(PolicyNetwork(obs)[..., :A])``, the same function ``NumpyPolicy`` computes.
+    """
+    from mjxcath.algos.export import FORMAT, PARAM_PREFIX
+
+    with np.load(path, allow_pickle=False) as f:
+        meta: dict[str, Any] = json.loads(str(f["meta"]))
+        flat = {
+            k[len(PARAM_PREFIX) :]: f[k].astype(np.float32) for k in f.files if k.startswith(PARAM_PREFIX)
+        }
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: not an {FORMAT} file (format {meta.get('format')!r})")
+    net_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["network"].items()}
+    network = PolicyNetwork(NetworkConfig(**net_kw), int(meta["output_size"]))
+    action_size = int(meta["action_size"])
+
+    def policy_apply(params: PyTree, obs: PyTree) -> jax.Array:
+        return deterministic_action(network.apply(params, obs), action_size)
+
+    return policy_apply, unflatten_params(flat), meta
+
+
+# ---------------------------------------------------------------------------------------------- rollout
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """How the evaluation episodes are run and what is recorded."""
+
+    num_episodes: int = 10
+    """Episodes run in parallel (one env each; paper: 10)."""
+    max_steps: int = 2000
+    """Control steps at most per episode (paper: 2000); episodes still running then count as unfinished."""
+    seed: int = 0
+    """PRNG seed of the resets (episode i uses ``split(PRNGKey(seed), num_episodes)[i]``)."""
+    chunk: int = 50
+    """Steps per jitted ``lax.scan`` call; the host checks for the end of all episodes between chunks."""
+    record_frames: bool = False
+    """Keep the pixel observations (the agent's view) of every step."""
+    record_qpos: bool = False
+    """Keep ``qpos`` of every step and ``mocap_pos`` at reset (for 3-D rendering with MuJoCo)."""
+
+    def __post_init__(self) -> None:
+        if self.num_episodes < 1 or self.max_steps < 1 or self.chunk < 1:
+            raise ValueError("RolloutConfig needs num_episodes, max_steps and chunk >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Host-side record of a batched rollout (E episodes, T recorded steps; step t is the t-th env.step).
+
+    ``reward``/``done`` (E, T); ``metrics[k]`` (E, T) (the env's per-step metrics, computed before the
+    auto-reset); ``head`` (E, T, 3) head position after step t (the reset state where ``done``);
+    ``head0`` (E, 3) at reset; ``frames`` (E, T + 1, H, W, C) uint8 pixel obs (index 0: reset, t + 1: after
+    step t, pre-reset) or None; ``qpos`` (E, T + 1, nq) (index 0: reset; the reset state after a terminal
+    step) or None; ``mocap_pos`` (E, nmocap, 3) at reset or None; ``wall_s`` wall time of the loop (s).
+    """
+
+    reward: np.ndarray
+    done: np.ndarray
+    metrics: dict[str, np.ndarray]
+    head: np.ndarray
+    head0: np.ndarray
+    frames: np.ndarray | None = None
+    qpos: np.ndarray | None = None
+    mocap_pos: np.ndarray | None = None
+    wall_s: float = 0.0
+
+
+def _pixels(obs: PyTree) -> jax.Array | None:
+    """The pixel leaf of an observation (array with uint8 dtype, or the ``pixels`` key of a dict)."""
+    if isinstance(obs, dict):
+        obs = obs.get("pixels")
+    if obs is None or obs.dtype != jnp.uint8:
+        return None
+    return obs
+
+
+def rollout(
+    env: Env,
+    policy_apply: PolicyApply,
+    params: PyTree,
+    config: RolloutConfig = RolloutConfig(),
+    progress: Callable[[int, int, float], None] | None = None,
+) -> Trajectory:
+    """Run ``config.num_episodes`` deterministic episodes in one batch and record them.
+
+    Args:
+      env: an mjxcath env (``reset``/``step`` contract; ``data.site_xpos`` and ``scene.head_site`` for the
+        head: envs without a scene record zeros).
+      policy_apply: ``(params, obs (E, ...)) -> actions (E, A)``.
+      params: the policy's params.
+      config: episodes, step limit, seed, what to record.
+      progress: optional ``progress(steps_done, episodes_running, elapsed_s)`` called after every chunk.
+    Returns:
+      the ``Trajectory`` (T = steps run, a multiple of ``chunk`` cut to ``max_steps``).
+    """
+    e = config.num_episodes
+    scene = getattr(env, "scene", None)
+    head_site = None if scene is None else int(scene.head_site)
+
+    def head_of(state: Any) -> jax.Array:
+        if head_site is None:
+            return jnp.zeros((e, 3), jnp.float32)
+        return state.data.site_xpos[:, head_site].astype(jnp.float32)
+
+    def body(state: Any, _: None) -> tuple[Any, dict[str, Any]]:
+        nxt = batched_step(env, state, policy_apply(params, state.obs))
+        out: dict[str, Any] = {
+            "reward": nxt.reward,
+            "done": nxt.done,
+            "metrics": nxt.metrics,
+            "head": head_of(nxt),
+        }
+        if config.record_frames:
+            px = _pixels(nxt.info.get("final_obs", nxt.obs))
+            if px is not None:
+                out["frames"] = px
+        if config.record_qpos:
+            out["qpos"] = nxt.data.qpos
+        return nxt, out
+
+    reset = jax.jit(lambda k: batched_reset(env, k, e))
+    chunk = jax.jit(lambda s: jax.lax.scan(body, s, None, length=config.chunk))
+    t0 = time.time()
+    state = reset(jax.random.PRNGKey(config.seed))
+    pieces: list[dict[str, Any]] = []
+    ended = np.zeros((e,), bool)
+    steps = 0
+    while steps < config.max_steps and not ended.all():
+        state, out = chunk(state)
+        out = jax.device_get(out)
+        pieces.append(out)
+        ended |= np.asarray(out["done"]).max(axis=0) > 0
+        steps += config.chunk
+        if progress is not None:
+            progress(min(steps, config.max_steps), int((~ended).sum()), time.time() - t0)
+    wall = time.time() - t0
+
+    def cat(get: Callable[[dict[str, Any]], np.ndarray]) -> np.ndarray:
+        # scan output is time-major (T, E, ...): -> (E, T, ...), cut to max_steps
+        return np.swapaxes(np.concatenate([get(p) for p in pieces], axis=0), 0, 1)[:, : config.max_steps]
+
+    init = jax.device_get(reset(jax.random.PRNGKey(config.seed)))
+    frames = qpos = mocap = None
+    if config.record_frames and "frames" in pieces[0]:
+        frames = np.concatenate([np.asarray(_pixels(init.obs))[:, None], cat(lambda p: p["frames"])], axis=1)
+    if config.record_qpos:
+        qpos = np.concatenate([np.asarray(init.data.qpos)[:, None], cat(lambda p: p["qpos"])], axis=1)
+        mocap = np.asarray(init.data.mocap_pos)
+    head0 = (
+        np.zeros((e, 3), np.float32) if head_site is None else np.asarray(init.data.site_xpos[:, head_site])
+    )
+    return Trajectory(
+        reward=cat(lambda p: p["reward"]).astype(np.float64),
+        done=cat(lambda p: p["done"]).astype(np.float64),
+        metrics={k: cat(lambda p, k=k: p["metrics"][k]).astype(np.float64) for k in pieces[0]["metrics"]},
+        head=cat(lambda p: p["head"]).astype(np.float64),
+        head0=head0.astype(np.float64),
+        frames=frames,
+        qpos=qpos,
+        mocap_pos=mocap,
+        wall_s=wall,
+    )
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def active_mask(done: np.ndarray) -> np.ndarray:
+    """Steps that belong to each episode: up to and including the first ``done``. ``(E, T) -> (E, T)`` bool."""
+    d = np.asarray(done) > 0.5
+    before = np.cumsum(d, axis=1) - d  # dones strictly before t
+    return before == 0
+
+
+def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
+    """Per-episode numbers, each ``(E,)`` float64.
+
+    ``reward`` (sum over the episode's steps), ``length`` (steps), ``seconds`` (length * dt), ``success`` (0/1:
+    the ``success`` metric > 0.5 on some step of the episode), ``ended`` (0/1: ``done`` within the recorded
+    steps), ``time_to_target`` (seconds, NaN unless success), ``wall_force`` (mean over steps of the summed
+    wall-contact force, N), ``force_per_contact`` (mean of wall_force / num_contacts over steps with contacts,
+    N; NaN if none), ``max_force`` (max over steps of ``max_contact_force``, N), ``force_proxy`` (mean) and
+    ``force_proxy_max``, ``num_contacts`` (mean), ``path_length`` (m, head displacement summed over the steps
+    before the terminal one, see the module docstring), ``final_distance`` and ``min_distance`` (m),
+    ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1).
+    """
+    a = active_mask(traj.done)
+    af = a.astype(np.float64)
+    n = np.maximum(af.sum(axis=1), 1.0)
+    m = traj.metrics
+    e, t = a.shape
+    zeros = np.zeros((e, t))
+
+    def mean_of(k: str) -> np.ndarray:
+        return (af * m.get(k, zeros)).sum(axis=1) / n
+
+    def max_of(k: str) -> np.ndarray:
+        return np.where(a, m.get(k, zeros), -np.inf).max(axis=1)
+
+    success = (np.where(a, m.get("success", zeros), 0.0) > 0.5).any(axis=1)
+    length = af.sum(axis=1)
+    done = np.asarray(traj.done) > 0.5
+    terminal = a & done
+    # head path: segments ending at steps that are in the episode and not terminal (terminal = reset state)
+    pts = np.concatenate([traj.head0[:, None], traj.head], axis=1)
+    seg = np.linalg.norm(np.diff(pts, axis=1), axis=-1)
+    path = (seg * (a & ~terminal)).sum(axis=1)
+    nc = m.get("num_contacts", zeros)
+    with_contact = a & (nc > 0)
+    per_contact = np.where(with_contact, m.get("wall_force", zeros) / np.where(nc > 0, nc, 1.0), 0.0)
+    cnt = with_contact.sum(axis=1)
+    last = np.clip(length.astype(int) - 1, 0, t - 1)
+    dist = m.get("distance", zeros)
+    return {
+        "reward": (af * traj.reward).sum(axis=1),
+        "length": length,
+        "seconds": length * dt,
+        "success": success.astype(np.float64),
+        "ended": done.any(axis=1).astype(np.float64),
+        "time_to_target": np.where(success, length * dt, np.nan),
+        "wall_force": mean_of("wall_force"),
+        "force_per_contact": np.where(cnt > 0, per_contact.sum(axis=1) / np.maximum(cnt, 1), np.nan),
+        "max_force": max_of("max_contact_force"),
+        "force_proxy": mean_of("force_proxy"),
+        "force_proxy_max": max_of("force_proxy"),
+        "num_contacts": mean_of("num_contacts"),
+        "path_length": path,
+        "final_distance": dist[np.arange(e), last],
+        "min_distance": np.where(a, dist, np.inf).min(axis=1),
+        "overflow_steps": (af * m.get("contact_overflow", zeros)).sum(axis=1),
+        "diverged": (np.where(a, m.get("diverged", zeros), 0.0) > 0.5).any(axis=1).astype(np.float64),
+    }
+
+
+def _mean_std(x: np.ndarray) -> dict[str, float | None]:
+    """Mean and (population) std over the finite entries; None when there are none."""
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(x.mean()), "std": float(x.std()), "n": int(x.size)}
+
+
+def summarize(ep: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Mean +- std over episodes of every per-episode metric (NaNs skipped: ``time_to_target`` is over the
+    successful episodes only), plus ``success_rate`` (%) and ``episodes``."""
+    out: dict[str, Any] = {k: _mean_std(v) for k, v in ep.items()}
+    out["success_rate"] = 100.0 * float(np.mean(ep["success"]))
+    out["episodes"] = int(len(ep["success"]))
+    return out
+
+
+def _fmt(s: dict[str, Any], digits: int) -> str:
+    if s["mean"] is None:
+        return "n/a"
+    return f"{s['mean']:.{digits}g} ± {s['std']:.{digits}g}"
+
+
+def markdown_table(rows: list[tuple[str, str, dict[str, Any]]]) -> str:
+    """Table III layout (arch, algo, reward, mean force, max force, success %, time) plus this project's extra
+    columns. ``rows``: ``(arch, algo, summary)`` with ``summary`` from ``summarize``."""
+    head = (
+        "| arch | algo | episodes | reward | mean force (N) | mean force per contact (N) | max force (N) | "
+        "force proxy | success % | time (s) | path length (m) |"
+    )
+    lines = [head, "|" + "---|" * 11]
+    for arch, algo, s in rows:
+        lines.append(
+            f"| {arch} | {algo} | {s['episodes']} | {_fmt(s['reward'], 3)} | {_fmt(s['wall_force'], 3)} | "
+            f"{_fmt(s['force_per_contact'], 3)} | {_fmt(s['max_force'], 3)} | {_fmt(s['force_proxy'], 3)} | "
+            f"{s['success_rate']:.0f} | {_fmt(s['time_to_target'], 3)} | {_fmt(s['path_length'], 3)} |"
+        )
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ media
+def strip_indices(length: int, num: int) -> np.ndarray:
+    """``num`` evenly spaced indices in [0, length - 1] (fewer if the episode is shorter). ``-> (n,)`` int."""
+    return np.unique(np.linspace(0, max(length - 1, 0), max(1, min(num, length))).round().astype(int))
+
+
+def save_filmstrip(path: str, images: np.ndarray, times: np.ndarray, title: str = "") -> str:
+    """A row of images with ``t = ... s`` under each, as a PNG (matplotlib).
+
+    Args:
+      path: PNG path.
+      images: (n, H, W) greyscale or (n, H, W, 3) RGB uint8 (a trailing channel of 1 is dropped).
+      times: (n,) seconds.
+      title: figure title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    imgs = np.asarray(images)
+    if imgs.ndim == 4 and imgs.shape[-1] == 1:
+        imgs = imgs[..., 0]
+    n = len(imgs)
+    fig, axes = plt.subplots(1, n, figsize=(2.1 * n, 2.5), squeeze=False)
+    for ax, img, t in zip(axes[0], imgs, times, strict=True):
+        ax.imshow(img, cmap="gray" if img.ndim == 2 else None, vmin=0, vmax=255)
+        ax.set_title(f"t = {t:.2f} s", fontsize=9)
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def render_3d(
+    model: Any,
+    qpos: np.ndarray,
+    mocap_pos: np.ndarray,
+    lookat: np.ndarray,
+    distance: float = 0.32,
+    azimuth: float = 135.0,
+    elevation: float = -35.0,
+    size: int = 320,
+    geom_rgba: dict[int, tuple[float, float, float, float]] | None = None,
+) -> np.ndarray:
+    """MuJoCo offscreen renders of recorded states from an oblique free camera.
+
+    Args:
+      model: the env's ``mujoco.MjModel``.
+      qpos: (n, nq) recorded joint positions.
+      mocap_pos: (nmocap, 3) mocap positions of the episode (the insertion point).
+      lookat: (3,) point the camera looks at.
+      distance, azimuth, elevation: free-camera placement (m, degrees).
+      size: image side (pixels).
+      geom_rgba: geom id -> RGBA used for this rendering only (e.g. a translucent vessel wall).
+    Returns:
+      (n, size, size, 3) uint8 RGB.
+    """
+    import mujoco
+
+    saved = model.geom_rgba.copy(), model.geom_matid.copy()
+    for g, rgba in (geom_rgba or {}).items():
+        model.geom_rgba[g] = rgba
+        model.geom_matid[g] = -1  # a material's colour would override geom_rgba
+    data = mujoco.MjData(model)
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    out = []
+    try:
+        with mujoco.Renderer(model, size, size) as renderer:
+            for q in qpos:
+                data.qpos[:] = q
+                data.mocap_pos[:] = mocap_pos
+                mujoco.mj_forward(model, data)
+                renderer.update_scene(data, camera=cam)
+                out.append(renderer.render().copy())
+    finally:
+        model.geom_rgba[:], model.geom_matid[:] = saved
+    return np.stack(out)
+
+
+def view_of(
+    model: Any, geoms: np.ndarray, qpos: np.ndarray, mocap_pos: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """``(lookat (3,), distance)`` framing the given geoms (e.g. the vessel walls) at a recorded state."""
+    import mujoco
+
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    data.mocap_pos[:] = mocap_pos
+    mujoco.mj_forward(model, data)
+    g = np.asarray(geoms, int)
+    r = model.geom_rbound[g][:, None]
+    lo = (data.geom_xpos[g] - r).min(axis=0)
+    hi = (data.geom_xpos[g] + r).max(axis=0)
+    return (lo + hi) / 2.0, 0.9 * float(np.linalg.norm(hi - lo))
+
+
+def pick_episodes(ep: dict[str, np.ndarray]) -> dict[str, int]:
+    """Index of the first successful and the first failed episode (keys ``success``/``failure`` when present)."""
+    out: dict[str, int] = {}
+    for name, want in (("success", 1.0), ("failure", 0.0)):
+        idx = np.flatnonzero(ep["success"] == want)
+        if idx.size:
+            out[name] = int(idx[0])
+    return out
+
+
+def finite_or_none(x: Any) -> Any:
+    """JSON-safe copy: NaN/inf floats -> None, numpy scalars/arrays -> Python."""
+    if isinstance(x, dict):
+        return {k: finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [finite_or_none(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return finite_or_none(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

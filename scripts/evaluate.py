@@ -1,0 +1,307 @@
+"""Evaluate a trained deterministic policy like the paper's Table III (10 seeded episodes, run in one batch).
+
+    python scripts/evaluate.py results/ddpg_arch1_bca_s0_h200_njmax2000 --episodes 10 \
+        --out results/eval_ddpg_arch1_cpu --media docs/img/ddpg_arch1
+    python scripts/evaluate.py some/policy.npz --phantom arch1 --target bca --sim nofluid_dt12 \
+        --env-kw '{"njmax": 2000}'
+
+RUN_DIR: reads ``run_args.json`` (env settings), ``policy.npz`` (the policy) and ``config.json`` (algo name).
+POLICY_NPZ: the env comes from --env/--phantom/--target/--obs-type/--sim/--env-kw.
+Writes ``OUT.json`` (per-episode numbers, summary, command, wall time) and ``OUT.md`` (Table III layout).
+With ``--media PREFIX`` it records the agent's pixel observations and writes, for the first successful and the
+first failed episode, ``PREFIX_<success|failure>_strip.png`` (frames with their time), ``PREFIX_<...>.gif`` and,
+when MuJoCo's offscreen renderer works, ``PREFIX_<...>_3d.png`` (an oblique 3-D view of the same episode).
+Metric definitions: ``mjxcath/evaluate_tools.py``.
+"""
+
+from __future__ import annotations
+
+import sys as _sys
+
+_sys.path.insert(0, __import__("os").path.dirname(__file__))
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import shlex  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from typing import Any  # noqa: E402
+
+from _xla_env import set_cpu_xla_flags  # noqa: E402
+
+ARCH_NAMES = {"arch1": "I", "arch2": "II"}
+
+
+def parser() -> argparse.ArgumentParser:
+    """Command-line options."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("source", help="run directory (run_args.json + policy.npz) or a policy.npz file")
+    p.add_argument("--episodes", type=int, default=10, help="episodes, run in parallel (paper: 10)")
+    p.add_argument(
+        "--max-steps", type=int, default=None, help="step limit (default: the env's max_episode_steps)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets")
+    p.add_argument("--chunk", type=int, default=50, help="steps per jitted chunk")
+    p.add_argument("--env", default="navigate")
+    p.add_argument("--phantom", default="arch1")
+    p.add_argument("--target", default="bca")
+    p.add_argument("--obs-type", default="pixels")
+    p.add_argument("--sim", default=None, help="simulation preset (mjxcath.presets)")
+    p.add_argument(
+        "--env-kw", default="{}", help="extra env fields as JSON (override run_args.json's env_kw)"
+    )
+    p.add_argument("--algo", default=None, help="algo label (default: config.json's algo, else 'policy')")
+    p.add_argument("--out", default=None, help="output prefix for .json/.md (default SOURCE_DIR/eval)")
+    p.add_argument("--media", default=None, help="prefix of filmstrip/GIF/3-D pictures (records frames)")
+    p.add_argument("--strip-frames", type=int, default=6, help="frames per filmstrip")
+    p.add_argument("--gif-frames", type=int, default=120, help="frames at most in a GIF (subsampled)")
+    p.add_argument("--no-3d", action="store_true", help="skip the MuJoCo 3-D filmstrip")
+    p.add_argument(
+        "--save-traj", default=None, help="npz of the pictured episodes' frames/qpos/head (re-rendering)"
+    )
+    p.add_argument("--note", default="", help="free text written into the Markdown file")
+    return p
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def resolve(args: argparse.Namespace) -> tuple[dict[str, Any], str, str, str | None]:
+    """``(run_args, policy_path, algo, run_dir)`` from a run dir or a policy.npz plus env flags."""
+    env_kw = json.loads(args.env_kw)
+    if os.path.isdir(args.source):
+        run_dir = args.source.rstrip("/")
+        with open(os.path.join(run_dir, "run_args.json")) as f:
+            run_args = json.load(f)
+        run_args["env_kw"] = {**run_args.get("env_kw", {}), **env_kw}
+        policy = os.path.join(run_dir, "policy.npz")
+        algo = args.algo
+        if algo is None and os.path.exists(os.path.join(run_dir, "config.json")):
+            with open(os.path.join(run_dir, "config.json")) as f:
+                algo = json.load(f).get("algo")
+        return run_args, policy, algo or "policy", run_dir
+    if args.sim is not None:
+        env_kw = {"sim": args.sim, **env_kw}
+    run_args = {
+        "env": args.env,
+        "phantom": args.phantom,
+        "target": args.target,
+        "obs_type": args.obs_type,
+        "env_kw": env_kw,
+    }
+    return run_args, args.source, args.algo or "policy", None
+
+
+def training_eval(run_dir: str | None) -> dict[str, float] | None:
+    """The last ``eval/*`` row of the run's progress.csv (the training-time evaluation), if any."""
+    import csv
+
+    path = None if run_dir is None else os.path.join(run_dir, "progress.csv")
+    if path is None or not os.path.exists(path):
+        return None
+    last = None
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            if row.get("eval/success_rate"):
+                last = row
+    if last is None:
+        return None
+    keys = (
+        "step",
+        "eval/episode_reward",
+        "eval/success_rate",
+        "eval/wall_force",
+        "eval/max_contact_force_max",
+    )
+    return {k: float(last[k]) for k in keys if last.get(k)}
+
+
+def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """Filmstrip PNG, GIF and (if possible) a 3-D filmstrip for one successful and one failed episode."""
+    import numpy as np
+
+    from mjxcath import evaluate_tools as et
+    from mjxcath.video import write_video
+
+    written: list[str] = []
+    os.makedirs(os.path.dirname(os.path.abspath(prefix)), exist_ok=True)
+    dt = float(env.dt)
+    for name, i in et.pick_episodes(ep).items():
+        length = int(ep["length"][i])
+        label = f"episode {i} ({name}, {length} steps, {length * dt:.2f} s)"
+        if traj.frames is not None:
+            frames = traj.frames[i, : length + 1]  # reset + every step (terminal: the pre-reset view)
+            idx = et.strip_indices(len(frames), args.strip_frames)
+            written.append(et.save_filmstrip(f"{prefix}_{name}_strip.png", frames[idx], idx * dt, label))
+            gidx = et.strip_indices(len(frames), args.gif_frames)
+            fps = max(1.0, min(25.0, len(gidx) / 6.0))  # ~6 s long
+            written.append(write_video(f"{prefix}_{name}.gif", frames[gidx], fps=fps, scale=2))
+        if traj.qpos is not None and not args.no_3d:
+            qpos = traj.qpos[
+                i, :length
+            ]  # reset + steps before the terminal one (the terminal state is reset)
+            idx = et.strip_indices(len(qpos), args.strip_frames)
+            model = env.mj_model
+            scene = env.scene
+            # the collision walls stay as the model draws them (hidden); the vessel's visual mesh is translucent
+            rgba = {}
+            for g in range(model.ngeom):
+                if (model.geom(g).name or "").startswith("phantom"):
+                    rgba[g] = (0.85, 0.55, 0.55, 0.3)
+            rgba.update({int(g): (0.1, 0.2, 0.9, 1.0) for g in scene.catheter_geoms})
+            walls = np.asarray(scene.wall_geoms) if len(scene.wall_geoms) else np.arange(model.ngeom)
+            lookat, distance = et.view_of(model, walls, qpos[0], traj.mocap_pos[i])
+            try:
+                imgs = et.render_3d(
+                    model, qpos[idx], traj.mocap_pos[i], lookat=lookat, distance=distance, geom_rgba=rgba
+                )
+            except Exception as exc:  # noqa: BLE001 (no GL context: report, keep the rest)
+                print(f"3-D rendering unavailable ({type(exc).__name__}: {exc}); skipped", file=sys.stderr)
+                args.no_3d = True
+                continue
+            written.append(et.save_filmstrip(f"{prefix}_{name}_3d.png", imgs, idx * dt, label + ", 3-D view"))
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Evaluate, print the table, write JSON/Markdown (and pictures)."""
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser().parse_args(argv)
+    set_cpu_xla_flags()
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+    import jax
+    import numpy as np
+    from train_mjx import build_env
+
+    from mjxcath import evaluate_tools as et
+
+    run_args, policy_path, algo, run_dir = resolve(args)
+    t_start = time.time()
+    env = build_env(run_args, args.episodes)
+    policy_apply, params, meta = et.load_policy(policy_path)
+    max_steps = args.max_steps or int(getattr(getattr(env, "config", None), "max_episode_steps", 2000))
+    cfg = et.RolloutConfig(
+        num_episodes=args.episodes,
+        max_steps=max_steps,
+        seed=args.seed,
+        chunk=min(args.chunk, max_steps),
+        record_frames=args.media is not None,
+        record_qpos=args.media is not None and not args.no_3d and hasattr(env, "mj_model"),
+    )
+    print(
+        f"env {run_args} impl={getattr(env, 'impl', '?')} dt={env.dt}; {args.episodes} episodes x <= {max_steps}"
+    )
+
+    def progress(steps: int, running: int, elapsed: float) -> None:
+        print(f"  step {steps}/{max_steps}: {running} episodes running, {elapsed:.0f} s", flush=True)
+
+    traj = et.rollout(env, policy_apply, params, cfg, progress=progress)
+    ep = et.episode_metrics(traj, float(env.dt))
+    summary = et.summarize(ep)
+    arch = ARCH_NAMES.get(run_args.get("phantom", ""), run_args.get("phantom", "?"))
+    table = et.markdown_table([(arch, algo.upper(), summary)])
+    if args.save_traj:
+        picked = et.pick_episodes(ep)
+        arrays = {
+            f"{k}_{n}": v[i]
+            for n, i in picked.items()
+            for k, v in (
+                ("frames", traj.frames),
+                ("qpos", traj.qpos),
+                ("mocap_pos", traj.mocap_pos),
+                ("head", traj.head),
+            )
+            if v is not None
+        }
+        np.savez_compressed(
+            args.save_traj, dt=env.dt, **arrays, **{f"index_{n}": i for n, i in picked.items()}
+        )
+    media = write_media(args.media, env, traj, ep, args) if args.media else []
+    wall = time.time() - t_start
+    command = "python scripts/evaluate.py " + " ".join(shlex.quote(a) for a in argv)
+    unfinished = int((ep["ended"] == 0).sum())
+    notes = [
+        f"{args.episodes} episodes, seeds split from PRNGKey({args.seed}), deterministic policy, at most "
+        f"{max_steps} control steps of {env.dt} s",
+    ]
+    if max_steps < int(getattr(getattr(env, "config", None), "max_episode_steps", max_steps)):
+        notes.append(f"--max-steps {max_steps} is SHORTER than the env's episode limit (paper: 2000 steps)")
+    if unfinished:
+        notes.append(f"{unfinished} episode(s) still running at the step limit (counted as failures)")
+    if ep["overflow_steps"].sum() > 0:
+        notes.append(f"contact/constraint capacity overflowed on {int(ep['overflow_steps'].sum())} step(s)")
+    result = {
+        "command": command,
+        "commit": _git_commit(),
+        "device": str(jax.devices()[0]),
+        "impl": getattr(env, "impl", None),
+        "run_args": run_args,
+        "policy": policy_path,
+        "algo": algo,
+        "dt": float(env.dt),
+        "max_steps": max_steps,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "rollout_wall_s": traj.wall_s,
+        "wall_s": wall,
+        "summary": summary,
+        "per_episode": {k: v.tolist() for k, v in ep.items()},
+        "training_eval": training_eval(run_dir),
+        "media": media,
+        "notes": notes,
+    }
+    out = args.out or os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval")
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out + ".json", "w") as f:
+        json.dump(et.finite_or_none(result), f, indent=1)
+    md = [
+        f"# Evaluation of `{policy_path}`",
+        "",
+        table,
+        "",
+        f"Command: `{command}`  ",
+        f"Commit {result['commit']}, device {result['device']}, MJX impl {result['impl']}; wall time {wall:.0f} s "
+        f"({traj.wall_s:.0f} s of rollout, compile included).",
+        "",
+        *[f"- {n}" for n in notes],
+        "- reward: sum over the episode; mean force: the env's `wall_force` (sum of the catheter-wall contact "
+        "forces, N) averaged over the episode's steps; mean force per contact: wall_force / num_contacts averaged "
+        "over steps with contacts; max force: per-episode maximum of `max_contact_force`; force proxy: CathSim's "
+        "`force_proxy` (episode mean); time: steps x dt over successful episodes; path length: head displacement "
+        "summed over the steps before the terminal one. All mean ± std over episodes.",
+    ]
+    if result["training_eval"]:
+        te = result["training_eval"]
+        md.append(
+            "- training-time evaluation (last eval row of progress.csv, on the training device): "
+            + ", ".join(f"{k} = {v:.4g}" for k, v in te.items())
+        )
+    if args.note:
+        md += ["", args.note]
+    if media:
+        md += ["", "Pictures:", *[f"- `{m}`" for m in media]]
+    with open(out + ".md", "w") as f:
+        f.write("\n".join(md) + "\n")
+    print(table)
+    print(
+        "per-episode success",
+        ep["success"].astype(int).tolist(),
+        "lengths",
+        ep["length"].astype(int).tolist(),
+    )
+    print(f"wrote {out}.json, {out}.md" + (f", {len(media)} pictures" if media else "") + f" in {wall:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""Training curves from run directories (the paper's Fig. 3 layout): episode reward and eval success rate.
+
+    python scripts/plot_training.py results/ddpg_arch1_* results/ppo_arch1_* --out docs/img/curves_arch1.png
+
+Each RUN_DIR needs ``progress.csv`` (``step``, ``train/episode_reward``, ``eval/success_rate``), ``config.json``
+(``algo``, ``config.seed``) and ``run_args.json`` (``phantom``, ``env_kw``). Rows of one phantom share a figure
+row; runs with the same algo, phantom, target, env settings and learner config except the seed are one curve:
+the mean over seeds on a common step grid, with a min-max band. Rows without a value (NaN or empty) are skipped;
+a step logged twice (a resumed run) keeps its last row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+from typing import Any
+
+import numpy as np
+
+REWARD_KEY = "train/episode_reward"
+SUCCESS_KEY = "eval/success_rate"
+
+
+def read_curve(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(steps (n,), values (n,))`` of ``key`` in a progress.csv, sorted by step, NaN/empty rows dropped, the
+    last row kept for a repeated step."""
+    by_step: dict[float, float] = {}
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            raw = row.get(key, "")
+            if raw in ("", None):
+                continue
+            v = float(raw)
+            if math.isfinite(v):
+                by_step[float(row["step"])] = v
+    steps = np.array(sorted(by_step), np.float64)
+    return steps, np.array([by_step[s] for s in steps], np.float64)
+
+
+def run_info(run_dir: str) -> dict[str, Any]:
+    """Algo, phantom, seed and a grouping key (everything but the seed) of a run directory."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    with open(os.path.join(run_dir, "run_args.json")) as f:
+        run_args = json.load(f)
+    learner = dict(cfg.get("config", {}))
+    seed = learner.pop("seed", 0)
+    env_kw = run_args.get("env_kw", {})
+    key = json.dumps(
+        [cfg["algo"], run_args.get("phantom"), run_args.get("target"), env_kw, learner], sort_keys=True
+    )
+    return {
+        "algo": cfg["algo"],
+        "phantom": run_args.get("phantom", "?"),
+        "seed": seed,
+        "env_kw": env_kw,
+        "key": key,
+    }
+
+
+def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 200) -> dict[str, np.ndarray]:
+    """Mean, min and max over runs on a common grid.
+
+    One run: its own points. Several: ``num`` steps spanning the range all runs cover, each run linearly
+    interpolated. Returns ``{"step", "mean", "lo", "hi"}`` (n,) arrays (empty when no run has a point).
+    """
+    curves = [(s, v) for s, v in curves if len(s)]
+    if not curves:
+        e = np.zeros((0,))
+        return {"step": e, "mean": e, "lo": e, "hi": e}
+    if len(curves) == 1:
+        s, v = curves[0]
+        return {"step": s, "mean": v, "lo": v, "hi": v}
+    lo_s = max(s[0] for s, _ in curves)
+    hi_s = min(s[-1] for s, _ in curves)
+    grid = np.linspace(lo_s, hi_s, num) if hi_s > lo_s else np.array([lo_s])
+    ys = np.stack([np.interp(grid, s, v) for s, v in curves])
+    return {"step": grid, "mean": ys.mean(axis=0), "lo": ys.min(axis=0), "hi": ys.max(axis=0)}
+
+
+def group_runs(run_dirs: list[str]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """phantom -> group key -> runs (each ``run_info`` plus ``dir``)."""
+    out: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for d in run_dirs:
+        info = {**run_info(d), "dir": d}
+        out.setdefault(info["phantom"], {}).setdefault(info["key"], []).append(info)
+    return out
+
+
+def group_label(runs: list[dict[str, Any]], siblings: list[list[dict[str, Any]]]) -> str:
+    """``DDPG`` plus the env settings that tell it apart from other groups of the same algo, and the seed count."""
+    algo = runs[0]["algo"]
+    same = [g for g in siblings if g[0]["algo"] == algo]
+    label = algo.upper()
+    if len(same) > 1:
+        keys = sorted({k for g in same for k in g[0]["env_kw"]})
+        diff = [k for k in keys if len({json.dumps(g[0]["env_kw"].get(k)) for g in same}) > 1]
+        if diff:
+            label += " (" + ", ".join(f"{k}={runs[0]['env_kw'].get(k, 'default')}" for k in diff) + ")"
+        else:
+            label += f" ({os.path.basename(runs[0]['dir'].rstrip('/'))})"
+    n = len(runs)
+    return label + (f", {n} seeds" if n > 1 else ", 1 seed")
+
+
+def plot(run_dirs: list[str], out: str) -> str:
+    """Draw reward and success-rate curves per phantom (rows) into ``out`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group_runs(run_dirs)
+    phantoms = sorted(groups)
+    fig, axes = plt.subplots(len(phantoms), 2, figsize=(11, 3.6 * len(phantoms)), squeeze=False)
+    for row, ph in enumerate(phantoms):
+        sib = list(groups[ph].values())
+        for runs in sib:
+            label = group_label(runs, sib)
+            for col, key in enumerate((REWARD_KEY, SUCCESS_KEY)):
+                agg = aggregate([read_curve(os.path.join(r["dir"], "progress.csv"), key) for r in runs])
+                if not len(agg["step"]):
+                    continue
+                scale = 100.0 if key == SUCCESS_KEY else 1.0
+                ax = axes[row, col]
+                marker = "o" if key == SUCCESS_KEY else None
+                (line,) = ax.plot(agg["step"], scale * agg["mean"], marker=marker, ms=4, label=label)
+                if len(runs) > 1:
+                    ax.fill_between(
+                        agg["step"], scale * agg["lo"], scale * agg["hi"], alpha=0.2, color=line.get_color()
+                    )
+        for col, (name, unit) in enumerate((("episode reward (train)", ""), ("eval success rate", " (%)"))):
+            ax = axes[row, col]
+            ax.set_title(f"{ph}: {name}")
+            ax.set_xlabel("env steps")
+            ax.set_ylabel(name + unit)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+        axes[row, 1].set_ylim(-5, 105)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse options and write the figure."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dirs", nargs="+")
+    p.add_argument("--out", default="curves.png")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    print(f"wrote {plot(args.run_dirs, args.out)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,193 @@
+"""Evaluation tools and scripts: metrics on hand-made trajectories, policy loading, end-to-end script runs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from mjxcath.algos.export import export_policy
+from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
+from mjxcath.evaluate_tools import (
+    Trajectory,
+    active_mask,
+    episode_metrics,
+    load_policy,
+    markdown_table,
+    strip_indices,
+    summarize,
+)
+from mjxcath.numpy_policy import NumpyPolicy
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+
+DT = 0.012
+SMALL_NET = NetworkConfig(cnn_channels=(4, 4, 4), cnn_dense=8, hidden=(8,))
+
+
+def _synthetic() -> Trajectory:
+    """Two episodes, four steps. Episode 0 succeeds at step 2 (then the env reset); episode 1 never ends."""
+    z = np.zeros((2, 4))
+    done = np.array([[0, 0, 1, 0], [0, 0, 0, 0]], float)
+    metrics = {
+        "success": np.array([[0, 0, 1, 0], [0, 0, 0, 0]], float),
+        "wall_force": np.array([[2.0, 4.0, 6.0, 100.0], [0.0, 0.0, 0.0, 0.0]]),
+        "num_contacts": np.array([[1.0, 0.0, 3.0, 50.0], [0.0, 0.0, 0.0, 0.0]]),
+        "max_contact_force": np.array([[1.0, 5.0, 2.0, 99.0], [0.5, 0.25, 0.0, 0.0]]),
+        "force_proxy": np.array([[1.0, 2.0, 3.0, 50.0], [1.0, 1.0, 1.0, 1.0]]),
+        "distance": np.array([[0.05, 0.02, 0.007, 0.3], [0.3, 0.2, 0.25, 0.1]]),
+        "contact_overflow": z,
+        "diverged": z,
+    }
+    head = np.array(
+        [
+            [[1, 0, 0], [1, 2, 0], [5, 5, 5], [9, 9, 9]],  # step 2 is terminal: [5, 5, 5] is the reset state
+            [[0, 0, 1], [0, 0, 1], [0, 3, 1], [0, 3, 5]],
+        ],
+        float,
+    )
+    reward = np.array([[-0.05, -0.02, 10.0, -0.3], [-0.3, -0.2, -0.25, -0.1]])
+    return Trajectory(reward=reward, done=done, metrics=metrics, head=head, head0=np.zeros((2, 3)))
+
+
+def test_active_mask_includes_terminal_step():
+    done = np.array([[0, 1, 0, 1], [1, 0, 0, 0], [0, 0, 0, 0]], float)
+    expect = np.array([[1, 1, 0, 0], [1, 0, 0, 0], [1, 1, 1, 1]], bool)
+    np.testing.assert_array_equal(active_mask(done), expect)
+
+
+def test_episode_metrics_hand_computed():
+    ep = episode_metrics(_synthetic(), DT)
+    np.testing.assert_allclose(ep["length"], [3, 4])
+    np.testing.assert_allclose(ep["reward"], [-0.05 - 0.02 + 10.0, -0.85])
+    np.testing.assert_array_equal(ep["success"], [1, 0])
+    np.testing.assert_array_equal(ep["ended"], [1, 0])
+    assert ep["time_to_target"][0] == pytest.approx(3 * DT) and math.isnan(ep["time_to_target"][1])
+    np.testing.assert_allclose(ep["path_length"], [1 + 2, 1 + 0 + 3 + 4])  # terminal (reset) segment excluded
+    np.testing.assert_allclose(ep["wall_force"], [4.0, 0.0])
+    assert ep["force_per_contact"][0] == pytest.approx(
+        (2 / 1 + 6 / 3) / 2
+    )  # the contact-free step is skipped
+    assert math.isnan(ep["force_per_contact"][1])
+    np.testing.assert_allclose(ep["max_force"], [5.0, 0.5])  # step 3 of episode 0 is after the episode
+    np.testing.assert_allclose(ep["force_proxy"], [2.0, 1.0])
+    np.testing.assert_allclose(ep["final_distance"], [0.007, 0.1])
+    np.testing.assert_allclose(ep["min_distance"], [0.007, 0.1])
+
+    s = summarize(ep)
+    assert s["success_rate"] == 50.0 and s["episodes"] == 2
+    assert s["time_to_target"] == {"mean": pytest.approx(3 * DT), "std": 0.0, "n": 1}  # successes only
+    assert s["path_length"]["mean"] == pytest.approx(5.5) and s["path_length"]["std"] == pytest.approx(2.5)
+    assert s["force_per_contact"]["n"] == 1
+    table = markdown_table([("I", "DDPG", s)])
+    assert table.splitlines()[0].startswith("| arch | algo |") and "| I | DDPG | 2 |" in table
+    assert "| 50 |" in table
+
+
+def test_strip_indices():
+    np.testing.assert_array_equal(strip_indices(11, 6), [0, 2, 4, 6, 8, 10])
+    np.testing.assert_array_equal(strip_indices(3, 6), [0, 1, 2])
+
+
+def _write_policy(path: str, obs: np.ndarray) -> None:
+    params = PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(1), obs[None])
+    export_policy(path, SMALL_NET, params, 2, obs)
+
+
+def test_load_policy_matches_numpy_policy(tmp_path):
+    obs = np.random.default_rng(0).integers(0, 255, (3, 64, 64, 1), dtype=np.uint8)
+    _write_policy(str(tmp_path / "policy.npz"), obs[0])
+    apply, params, meta = load_policy(str(tmp_path / "policy.npz"))
+    got = np.asarray(apply(params, obs))
+    want = NumpyPolicy(str(tmp_path / "policy.npz"))(obs)
+    assert got.shape == (3, 2) and meta["action_size"] == 2
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_evaluate_script_end_to_end(tmp_path):
+    """A random policy on the tiny catheter: every episode runs its 5 steps; JSON, Markdown and pictures."""
+    import evaluate
+
+    run = tmp_path / "run"
+    run.mkdir()
+    env_kw = {
+        "catheter": "tiny",
+        "impl": "jax",
+        "physics": "cathsim_nofluid",
+        "max_episode_steps": 5,
+        "image_size": 64,
+    }
+    run_args = {
+        "env": "navigate",
+        "phantom": "tube",
+        "target": "branch",
+        "obs_type": "pixels",
+        "env_kw": env_kw,
+    }
+    (run / "run_args.json").write_text(json.dumps(run_args))
+    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "config": {}}))
+    _write_policy(str(run / "policy.npz"), np.zeros((64, 64, 1), np.uint8))
+    out = tmp_path / "eval"
+    media = tmp_path / "img" / "tiny"
+    assert evaluate.main([str(run), "--episodes", "2", "--out", str(out), "--media", str(media)]) == 0
+    res = json.loads((tmp_path / "eval.json").read_text())
+    assert res["episodes"] == 2 and res["max_steps"] == 5 and res["impl"] == "jax"
+    assert res["per_episode"]["length"] == [5, 5] and res["summary"]["success_rate"] == 0.0
+    assert res["summary"]["time_to_target"]["mean"] is None  # no success: no time to target
+    assert all(p > 0 for p in res["per_episode"]["path_length"])
+    r = res["per_episode"]["reward"]
+    d = res["summary"]["final_distance"]["mean"]
+    assert -5 * 1.0 < r[0] < 0 and d > 0  # -distance per step
+    md = (tmp_path / "eval.md").read_text()
+    assert "| tube | DDPG | 2 |" in md and "python scripts/evaluate.py" in md
+    assert os.path.exists(f"{media}_failure_strip.png") and os.path.exists(f"{media}_failure.gif")
+    assert not os.path.exists(f"{media}_success_strip.png")
+
+
+def _fake_run(root, name: str, algo: str, seed: int, rows: list[dict[str, float]]) -> str:
+    d = root / name
+    d.mkdir()
+    (d / "config.json").write_text(json.dumps({"algo": algo, "config": {"seed": seed, "lr": 1e-3}}))
+    (d / "run_args.json").write_text(json.dumps({"env": "navigate", "phantom": "arch1", "env_kw": {}}))
+    keys = ["step", "train/episode_reward", "eval/success_rate"]
+    with open(d / "progress.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in keys})
+    return str(d)
+
+
+def test_plot_training_groups_seeds(tmp_path):
+    import plot_training as pt
+
+    nan = float("nan")
+    a = _fake_run(tmp_path, "ddpg_s0", "ddpg", 0, [
+        {"step": 0, "train/episode_reward": -10}, {"step": 10, "train/episode_reward": nan},
+        {"step": 20, "train/episode_reward": -6, "eval/success_rate": 0.5}, {"step": 20, "train/episode_reward": -4},
+    ])  # fmt: skip
+    b = _fake_run(tmp_path, "ddpg_s1", "ddpg", 1, [
+        {"step": 0, "train/episode_reward": -20}, {"step": 20, "train/episode_reward": 0, "eval/success_rate": 1.0},
+    ])  # fmt: skip
+    c = _fake_run(tmp_path, "ppo_s0", "ppo", 0, [{"step": 0, "train/episode_reward": -30}])
+
+    steps, vals = pt.read_curve(os.path.join(a, "progress.csv"), pt.REWARD_KEY)
+    np.testing.assert_allclose(steps, [0, 20]) and np.testing.assert_allclose(vals, [-10, -4])  # NaN, repeat
+    groups = pt.group_runs([a, b, c])["arch1"]
+    assert sorted(len(g) for g in groups.values()) == [1, 2]  # the two DDPG seeds are one curve
+    agg = pt.aggregate([pt.read_curve(os.path.join(r, "progress.csv"), pt.REWARD_KEY) for r in (a, b)], num=3)
+    np.testing.assert_allclose(agg["step"], [0, 10, 20])
+    np.testing.assert_allclose(agg["mean"], [-15, (-7 - 10) / 2, -2])
+    np.testing.assert_allclose(agg["lo"], [-20, -10, -4])
+    out = tmp_path / "curves.png"
+    assert pt.main([a, b, c, "--out", str(out)]) == 0
+    import imageio.v3 as iio
+
+    img = iio.imread(out)
+    assert img.ndim == 3 and img.shape[0] > 100
