@@ -151,3 +151,15 @@ def test_autoreset_candidate_matches_full_reset(env):
     np.testing.assert_allclose(np.asarray(obs), np.asarray(full.obs), atol=1e-6)
     np.testing.assert_array_equal(np.asarray(data.mocap_pos), np.asarray(full.data.mocap_pos))
     np.testing.assert_array_equal(np.asarray(data.qpos), np.asarray(full.data.qpos))
+
+
+def test_outside_lumen_check(env):
+    """The head starts inside the lumen; points far outside the wall are flagged."""
+    phantom = env.scene.phantom
+    assert not bool(env.outside_lumen(jnp.asarray(phantom.insertion_pos, jnp.float32)))
+    for cl in phantom.centerlines.values():
+        for x, y, z, r in np.asarray(cl)[:: max(1, len(cl) // 5)]:
+            assert not bool(env.outside_lumen(jnp.array([x, y, z], jnp.float32)))
+            assert bool(env.outside_lumen(jnp.array([x, y, z + 3.0 * r], jnp.float32)))  # above the vessel
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    assert float(s.metrics["head_outside_lumen"]) == 0.0

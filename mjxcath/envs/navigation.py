@@ -13,7 +13,8 @@ Per-step metrics: ``distance``, ``success``, ``wall_force`` (sum of the normal f
 from the constraint forces), ``max_contact_force`` (largest single catheter-wall contact force), ``force_proxy``
 (CathSim's proxy: norm of the constraint force on the first three DOFs), ``num_contacts`` (active catheter-wall
 contacts), ``contact_overflow`` (1 if the contact or constraint capacity overflowed: contacts were dropped),
-``nan_actions`` (1 if the action had non-finite entries, replaced by 0), ``diverged`` (1 if the physics state became
+``head_outside_lumen`` (1 if the head is outside every lumen centerline tube of the phantom: it went through a
+wall or out of an open vessel end), ``nan_actions`` (1 if the action had non-finite entries, replaced by 0), ``diverged`` (1 if the physics state became
 non-finite and the env was reset), ``reward/distance``, ``reward/success``.
 """
 
@@ -25,6 +26,7 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from mjxcath.catheter import CATHETER_PRESETS, CatheterConfig
@@ -163,6 +165,14 @@ class CatheterNavigation(Env):
         self._mount0 = jnp.asarray(m.body_pos[self._mount_body])
         self._wall_lo = int(self.scene.wall_geoms[0]) if len(self.scene.wall_geoms) else -1
         self._wall_hi = int(self.scene.wall_geoms[-1]) + 1 if len(self.scene.wall_geoms) else -1
+        # lumen centerlines (all branches) for the outside-lumen check: segments (S, 2, 3) and radii (S,)
+        segs, rads = [], []
+        for cl in phan.centerlines.values():
+            cl = np.asarray(cl, float)
+            segs.append(np.stack([cl[:-1, :3], cl[1:, :3]], axis=1))
+            rads.append(0.5 * (cl[:-1, 3] + cl[1:, 3]))
+        self._lumen_segments = jnp.asarray(np.concatenate(segs), jnp.float32) if segs else None
+        self._lumen_radii = jnp.asarray(np.concatenate(rads), jnp.float32) if rads else None
         self._renderer = None
         if config.obs_type in ("pixels", "both"):
             from mjxcath.render import TopViewRenderer  # optional heavy dependency of pixel obs
@@ -382,11 +392,28 @@ class CatheterNavigation(Env):
             "max_contact_force": f32(jnp.nan_to_num(max_force)),
             "force_proxy": f32(jnp.nan_to_num(jnp.linalg.norm(d.qfrc_constraint[:3]))),
             "num_contacts": f32(n_contacts),
+            "head_outside_lumen": f32(self.outside_lumen(head) & ~bad),
             "contact_overflow": f32(overflow),
             "nan_actions": nan_actions,
             "diverged": diverged,
             "reward/success": 10.0 * reward_success,
         }
+
+    def outside_lumen(self, point: jax.Array) -> jax.Array:
+        """Whether ``point`` (3,) is farther from every lumen centerline segment than that segment's radius.
+
+        The phantom's centerlines (insertion -> each target) define the lumen; a head outside it means the wire
+        went through a wall or out of the open end of the vessel. False when the phantom has no centerlines.
+        """
+        if self._lumen_segments is None:
+            return jnp.zeros((), bool)
+        a, b = self._lumen_segments[:, 0], self._lumen_segments[:, 1]
+        ab = b - a
+        t = jnp.clip(
+            jnp.sum((point - a) * ab, axis=1) / jnp.maximum(jnp.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0
+        )
+        dist = jnp.linalg.norm(point - (a + t[:, None] * ab), axis=1)
+        return jnp.all(dist > self._lumen_radii)
 
     def _is_wall(self, geom: jax.Array) -> jax.Array:
         return (geom >= self._wall_lo) & (geom < self._wall_hi)
