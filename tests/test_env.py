@@ -163,3 +163,15 @@ def test_outside_lumen_check(env):
             assert bool(env.outside_lumen(jnp.array([x, y, z + 3.0 * r], jnp.float32)))  # above the vessel
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))
     assert float(s.metrics["head_outside_lumen"]) == 0.0
+
+
+def test_pixel_obs_for_1024_envs_under_jit_vmap():
+    """Image observations for 1024 envs in one jitted, vmapped step (no host round-trip per env)."""
+    n = 1024
+    env = tiny_jax_env(obs_type="pixels", num_envs=n, image_size=64)
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    s = jax.jit(jax.vmap(env.step))(s, jnp.tile(jnp.array([1.0, 0.0], jnp.float32), (n, 1)))
+    assert s.obs.shape == (n, 64, 64, 1) and s.obs.dtype == jnp.uint8
+    frames = np.asarray(s.obs)
+    assert frames.min() < frames.max()  # catheter and vessel drawn
+    assert s.info["render_state"].shape[0] == n and s.info["render_state"].dtype == jnp.float16

@@ -167,7 +167,7 @@ class CatheterNavigation(Env):
         self._wall_hi = int(self.scene.wall_geoms[-1]) + 1 if len(self.scene.wall_geoms) else -1
         # lumen centerlines (all branches) for the outside-lumen check: segments (S, 2, 3) and radii (S,)
         segs, rads = [], []
-        for cl in phan.centerlines.values():
+        for cl in (phan.lumen or phan.centerlines).values():
             cl = np.asarray(cl, float)
             segs.append(np.stack([cl[:-1, :3], cl[1:, :3]], axis=1))
             rads.append(0.5 * (cl[:-1, 3] + cl[1:, 3]))
@@ -402,8 +402,8 @@ class CatheterNavigation(Env):
     def outside_lumen(self, point: jax.Array) -> jax.Array:
         """Whether ``point`` (3,) is farther from every lumen centerline segment than that segment's radius.
 
-        The phantom's centerlines (insertion -> each target) define the lumen; a head outside it means the wire
-        went through a wall or out of the open end of the vessel. False when the phantom has no centerlines.
+        The phantom's lumen segments (or, if it has none, its centerlines) define the lumen; a head outside it
+        means the wire went through a wall or out of an open vessel end. False when the phantom has neither.
         """
         if self._lumen_segments is None:
             return jnp.zeros((), bool)

@@ -402,6 +402,7 @@ def make_arch(params: ArchParams = ARCH1, name: str = "arch") -> Phantom:
         insertion_dir=np.array([0.0, 1.0, 0.0]),
         targets=targets,
         centerlines=centerlines,
+        lumen={k: np.concatenate([pts, r[:, None]], axis=1) for k, (pts, r) in segs.items()},
     )
 
 

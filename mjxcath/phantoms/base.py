@@ -64,6 +64,9 @@ class Phantom:
       targets: target name -> (3,) position, e.g. ``{"bca": ..., "lcca": ...}``.
       centerlines: optional branch name -> (P, 4) rows of (x, y, z, lumen radius) from the insertion point to
         that branch's end; used by tests and samplers.
+      lumen: optional segment name -> (P, 4) rows of (x, y, z, lumen radius) covering the WHOLE lumen (every
+        vessel segment of the tree, e.g. the ascending aorta too); the env's outside-lumen check uses it, falling
+        back to ``centerlines``.
       requires_impl: MJX implementations that can simulate these walls (None: all). Imported mesh hulls need
         ``("warp",)`` because ``impl="jax"`` lacks mesh-capsule margins and compiles one group per mesh.
       camera_pos: position of the top camera (looking down -z); None: above the centre of the visual mesh, high
@@ -80,6 +83,7 @@ class Phantom:
     targets: dict[str, np.ndarray]
     meshes: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     centerlines: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    lumen: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     requires_impl: tuple[str, ...] | None = None
     camera_pos: np.ndarray | None = None
     camera_fovy: float = 45.0

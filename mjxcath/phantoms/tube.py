@@ -93,4 +93,5 @@ def make_tube(params: TubeParams = TubeParams()) -> Phantom:
         insertion_dir=np.array([0.0, 1.0, 0.0]),
         targets=targets,
         centerlines=centerlines,
+        lumen={k: np.concatenate([pts, r[:, None]], axis=1) for k, (pts, r) in segments.items()},
     )
