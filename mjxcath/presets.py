@@ -18,8 +18,12 @@ from collections.abc import Callable
 from mjxcath.catheter import CatheterConfig, cathsim
 from mjxcath.physics import PHYSICS_PRESETS, PhysicsConfig
 
-TRAINING_DEFAULT = "nofluid_dt12"
-"""The fastest preset found acceptable (mean head deviation < 2 mm) in docs/FIDELITY.md: 1.0 mm, ~100x."""
+TRAINING_DEFAULT = "nofluid"
+"""The training default: CathSim 2024 physics without the fluid model (0.10 mm mean head deviation from ``exact``,
+docs/FIDELITY.md). ``nofluid_dt12`` is faster (5.0x ``exact`` on an H100, docs/BENCHMARKS.md) and passes the 2 mm
+head-deviation bar on scripted sequences, but under a trained policy's pushing the wire penetrates the wall staves
+in it (4 of 4 episodes against 0 of 4 for ``nofluid``, docs/RESULTS.md), so it is no longer the default; pass
+``--sim nofluid_dt12`` to use it. The GPU speed of ``nofluid`` has not been measured yet."""
 
 
 def coarsen_catheter(

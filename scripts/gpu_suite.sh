@@ -27,7 +27,7 @@ bench)
   ;;
 train*)
   phantom=arch${1#train}
-  common=(--phantom "$phantom" --target bca --obs-type pixels --num-envs 1024 --total-steps 600000 --no-progress-bar --eval-every "${EVAL_EVERY:-200000}")
+  common=(--phantom "$phantom" --target bca --obs-type pixels --num-envs 1024 --total-steps 600000 --sim "${SIM:-nofluid_dt12}" --no-progress-bar --eval-every "${EVAL_EVERY:-200000}")
   run "${DDPG_LIMIT:-420}" "ddpg_$phantom" python scripts/train_mjx.py --algo ddpg "${common[@]}" --updates-per-iteration 8 --env-kw njmax=2000 --name "ddpg_${phantom}_bca_s0"
   # policy.npz is ~20 MB: split it to come back through the 16 MiB-per-file limit
   split -b 15M -d "runs/ddpg_${phantom}_bca_s0/policy.npz" "$OUT/ddpg_${phantom}_policy.npz.part" 2>/dev/null
