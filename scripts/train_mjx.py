@@ -32,6 +32,7 @@ from _xla_env import set_cpu_xla_flags  # noqa: E402
 CPU_NUM_ENVS = 8
 CPU_TOTAL_STEPS = 2048
 CPU_EVAL_MAX_STEPS = 200
+CPU_BATCH_SIZE = 128
 RUN_ARGS_FILE = "run_args.json"
 PROBES = ("bandit", "pointmass", "imageprobe")
 
@@ -98,9 +99,15 @@ def _cpu_warmup(cfg: Any, total_steps: int) -> Any:
         for f in dataclasses.fields(cfg)
         if f.name in ("warmup_steps", "learning_starts")
     }
+    names = {f.name for f in dataclasses.fields(cfg)}
     # a 2000-step evaluation episode takes minutes on a CPU: evaluate shorter episodes in the CPU default run
-    if any(f.name == "eval_max_steps" for f in dataclasses.fields(cfg)):
+    if "eval_max_steps" in names:
         changes["eval_max_steps"] = min(cfg.eval_max_steps, CPU_EVAL_MAX_STEPS)
+    # CNN updates on 1024 images take seconds each on a CPU: smaller batches, and log often enough to see progress
+    if "batch_size" in names:
+        changes["batch_size"] = min(cfg.batch_size, CPU_BATCH_SIZE)
+    if "log_every" in names:
+        changes["log_every"] = min(cfg.log_every, total_steps // 8)
     return dataclasses.replace(cfg, **changes)
 
 
@@ -170,8 +177,8 @@ def main(argv: list[str] | None = None) -> int:
                 cfg = _cpu_warmup(cfg, total_steps)
             print(
                 f"notice: no accelerator found; using --num-envs {num_envs} --total-steps "
-                f"{total_steps or 'default'} (evaluation episodes capped at {CPU_EVAL_MAX_STEPS} steps when the "
-                "step count is the CPU default; pass --num-envs / --total-steps to override)"
+                f"{total_steps or 'default'} (with the CPU default step count: batch size <= {CPU_BATCH_SIZE}, "
+                f"evaluation episodes capped at {CPU_EVAL_MAX_STEPS} steps; pass --num-envs / --total-steps to override)"
             )
         cfg = _set_steps(cfg, num_envs, total_steps)
         env_kw = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.env_kw)}
