@@ -282,8 +282,7 @@ class CatheterNavigation(Env):
             "final_obs": obs,
         }
         if render_state is not None:
-            if diverged is not None:
-                render_state = jnp.where(diverged, state.info["render_state"], render_state)
+            render_state = jnp.where(diverged, state.info["render_state"], render_state)
             info["render_state"] = jnp.where(done, reset_render_state, render_state)
             info["final_render_state"] = render_state
         return State(data=data, obs=next_obs, reward=reward, done=f32(done), metrics=metrics, info=info)
