@@ -1,38 +1,61 @@
 #!/usr/bin/env bash
-# The GPU runs behind docs/BENCHMARKS.md and docs/RESULTS.md, one stage per call (each stage < 10 minutes).
-#   bash scripts/gpu_suite.sh bench   # env throughput (test phantom): presets x batch sizes, state vs pixels, CPU baselines
-#   bash scripts/gpu_suite.sh train1  # DDPG + PPO, arch1 / BCA, paper budget (600k env steps, 1024 envs)
-#   bash scripts/gpu_suite.sh train2  # the same on arch2
-# Logs and results go to $OUT (default ./out). Each job has its own time limit; a failing job is logged and the
-# stage goes on.
+# The GPU runs behind docs/BENCHMARKS.md and docs/RESULTS.md, one stage per device call (each < 10 minutes).
+#   bash scripts/gpu_suite.sh bench    # throughput on arch1: presets x batch sizes, pixels, CPU baselines; profile
+#   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another
+# Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
+# this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit), SIMS (bench
+# presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
+# STEPS (env steps per run, default 600000), EVAL_EPISODES (default 100), EXTRA (more train_mjx.py flags).
+# Each job is logged to $OUT/<name>.log, the stage's summary to $OUT/log; a failing or cut job is logged and the
+# stage goes on. XLA's persistent compilation cache (/tmp/jaxcache) lets later runs of one stage skip most of the
+# compile time of the first; MuJoCo Warp caches its kernels on disk as well.
 set -u
 OUT=${OUT:-out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxcache} JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 log="$OUT/log"
-run() {  # run LIMIT_S NAME CMD...: time-limited job, warp's per-kernel "Module" lines filtered out
+t_start=$(date +%s)
+deadline=${DEADLINE:-570}
+run() {  # run LIMIT_S NAME CMD...: time-limited job (cut to the stage deadline), warp's "Module" lines filtered out
   local limit=$1 name=$2; shift 2
-  echo "=== $name: $* ($(date +%T))" | tee -a "$log"
-  timeout "$limit" "$@" 2>&1 | grep -v -e '^Module ' -e 'NaN or Inf found' | tee -a "$OUT/$name.log" | tail -n 40 >> "$log"
+  local left=$((deadline - ($(date +%s) - t_start) - 10))
+  if [ "$left" -lt 20 ]; then echo "=== $name skipped: stage deadline" | tee -a "$log"; return; fi
+  [ "$limit" -gt "$left" ] && limit=$left
+  echo "=== $name (limit ${limit}s): $* ($(date +%T))" | tee -a "$log"
+  timeout "$limit" "$@" 2>&1 | grep -v -e '^Module ' -e 'NaN or Inf found' > "$OUT/$name.log"
   echo "=== $name exit ${PIPESTATUS[0]} ($(date +%T))" | tee -a "$log"
+  tail -n 25 "$OUT/$name.log" >> "$log"
 }
-commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
-echo "commit $commit; $(nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader)" | tee -a "$log"
+echo "commit ${COMMIT:-unknown}; $(nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader)" | tee -a "$log"
 case "${1:-bench}" in
 bench)
-  B=(python scripts/bench_env.py --phantom tube --markdown "$OUT/BENCH.md" --cpu-baseline)
-  run 170 bench_exact "${B[@]}" --sim exact --batch-sizes 1024 4096 --steps 10 --cpu-steps 150 --json "$OUT/exact.json"
-  run 170 bench_fast "${B[@]}" --sim nofluid_dt12 --batch-sizes 1024 4096 16384 --steps 20 --cpu-steps 600 --json "$OUT/fast.json"
-  run 120 bench_fast_px python scripts/bench_env.py --phantom tube --markdown "$OUT/BENCH.md" --sim nofluid_dt12 --obs pixels --batch-sizes 4096 --steps 20 --json "$OUT/fast_px.json"
+  B=(python scripts/bench_env.py --phantom arch1 --markdown "$OUT/BENCH.md")
+  for sim in ${SIMS:-exact nofluid}; do
+    run 150 "bench_$sim" "${B[@]}" --sim "$sim" --batch-sizes ${BATCHES:-1024 4096} --steps 10 --cpu-baseline --cpu-steps 150 --json "$OUT/bench_$sim.json"
+  done
+  fast=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}
+  run 90 "bench_${fast}_px" "${B[@]}" --sim "$fast" --obs pixels --batch-sizes 4096 --steps 10 --json "$OUT/bench_${fast}_px.json"
+  [ -f scripts/profile_step.py ] && run 200 profile python scripts/profile_step.py --phantom arch1 --sim exact "$fast" --num-envs 4096 --json "$OUT/profile.json" --markdown "$OUT/PROFILE.md"
   ;;
-train*)
-  phantom=arch${1#train}
-  common=(--phantom "$phantom" --target bca --obs-type pixels --num-envs 1024 --total-steps 600000 --sim "${SIM:-nofluid_dt12}" --no-progress-bar --eval-every "${EVAL_EVERY:-200000}")
-  run "${DDPG_LIMIT:-420}" "ddpg_$phantom" python scripts/train_mjx.py --algo ddpg "${common[@]}" --updates-per-iteration 8 --env-kw njmax=2000 --name "ddpg_${phantom}_bca_s0"
-  # policy.npz is ~20 MB: split it to come back through the 16 MiB-per-file limit
-  split -b 15M -d "runs/ddpg_${phantom}_bca_s0/policy.npz" "$OUT/ddpg_${phantom}_policy.npz.part" 2>/dev/null
-  [ "${SKIP_PPO:-0}" = 1 ] || run 280 "ppo_$phantom" python scripts/train_mjx.py --algo ppo "${common[@]}" --name "ppo_${phantom}_bca_s0"
-  tar czf "$OUT/runs_$phantom.tgz" --exclude=checkpoints --exclude=tb --exclude=policy.npz runs 2>/dev/null
+train)
+  sim=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}
+  algo=${ALGO:-ddpg}
+  extra=()
+  [ "$algo" = ddpg ] && extra=(--updates-per-iteration 8)
+  for phantom in ${PHANTOMS:-arch1 arch2}; do
+    for seed in ${SEEDS:-0 1 2}; do
+      name="${algo}_${phantom}_bca_s${seed}"
+      run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
+        --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
+        --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
+        --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
+      # what came back of this run so far (policy.npz is ~20 MB: split under the 16 MiB-per-file limit)
+      mkdir -p "$OUT/runs/$name"
+      cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
+      [ -f "runs/$name/policy.npz" ] && split -b 15M -d "runs/$name/policy.npz" "$OUT/runs/$name/policy.npz.part"
+    done
+  done
   ;;
 esac
 ls -la "$OUT" >> "$log"

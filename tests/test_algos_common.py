@@ -217,8 +217,15 @@ def test_evaluation_with_known_policies() -> None:
     m = make_evaluator(env, greedy, num_episodes=16, max_steps=100)(None, jax.random.PRNGKey(1))
     assert float(m["eval/success_rate"]) == 1.0
     assert float(m["eval/episode_length"]) < 20 and float(m["eval/wall_force_max"]) == 0.0
+    # all succeeded: time to target is the mean episode time
+    np.testing.assert_allclose(float(m["eval/success_seconds"]), float(m["eval/episode_seconds"]), rtol=1e-5)
     # reward = -distance per step then +10: bounded by 10 minus the path length
     assert 0.0 < float(m["eval/episode_reward"]) < 10.0
+    # a policy that never succeeds has no time to target
+    away = lambda p, obs: -greedy(p, obs)
+    m2 = make_evaluator(env, away, num_episodes=4, max_steps=10)(None, jax.random.PRNGKey(2))
+    if float(m2["eval/success_rate"]) == 0.0:
+        assert np.isnan(float(m2["eval/success_seconds"]))
 
 
 # ---- export / NumpyPolicy ----

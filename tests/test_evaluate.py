@@ -191,3 +191,26 @@ def test_plot_training_groups_seeds(tmp_path):
 
     img = iio.imread(out)
     assert img.ndim == 3 and img.shape[0] > 100
+
+
+def test_table3_final_eval_mean_std_over_seeds(tmp_path):
+    import table3
+
+    a = _fake_run(tmp_path, "ddpg_s0", "ddpg", 0, [
+        {"step": 10, "eval/success_rate": 0.1}, {"step": 20, "train/episode_reward": -4},
+        {"step": 30, "eval/success_rate": 0.5}, {"step": 40, "train/episode_reward": -1},
+    ])  # fmt: skip
+    b = _fake_run(tmp_path, "ddpg_s1", "ddpg", 1, [{"step": 30, "eval/success_rate": 1.0}])
+    c = _fake_run(
+        tmp_path, "ppo_s0", "ppo", 0, [{"step": 30, "train/episode_reward": -3}]
+    )  # no eval: skipped
+    assert table3.final_eval(os.path.join(a, "progress.csv"))["eval/success_rate"] == 0.5  # the last eval row
+    runs = [table3.read_run(d) for d in (a, b)]
+    md, rows = table3.table(runs)
+    (row,) = rows
+    assert row["algo"] == "ddpg" and row["seeds"] == [0, 1]
+    np.testing.assert_allclose([row["success %"]["mean"], row["success %"]["std"]], [75.0, 25.0])
+    assert row["reward"]["n"] == 0 and "75.0 ± 25.0" in md
+    out = str(tmp_path / "t3")
+    assert table3.main([a, b, c, "--out", out]) == 0
+    assert json.load(open(out + ".json"))["rows"][0]["seeds"] == [0, 1]

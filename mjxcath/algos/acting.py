@@ -88,9 +88,17 @@ class ObsCodec:
 
 
 def make_obs_codec(env: Env, compact_pixels: bool, pixels_key: str = "pixels") -> ObsCodec:
-    """A codec storing render states when ``compact_pixels`` and the env has ``render_from_state``."""
+    """A codec storing render states when ``compact_pixels`` and the env renders pixels from a render state.
+
+    An env qualifies when it has ``render_from_state`` and its observation has pixels (a pixel-shaped array, or a
+    dict with ``pixels_key``); a navigation env with state observations stores its observations as they are.
+    """
     render = getattr(env, "render_from_state", None)
-    if compact_pixels and render is not None:
+    shape = env.observation_shape
+    has_pixels = (isinstance(shape, dict) and pixels_key in shape) or (
+        isinstance(shape, tuple) and len(shape) == 3
+    )
+    if compact_pixels and render is not None and has_pixels:
         return ObsCodec(True, render, pixels_key)
     return ObsCodec(False, None, pixels_key)
 

@@ -2,7 +2,8 @@
 
 Reported (``eval/`` prefix): ``episode_reward`` (+ ``_std``), ``episode_length`` in steps (+ ``_std``),
 ``episode_seconds`` = length * env.dt (+ ``_std``), ``success_rate`` (fraction of episodes whose ``success``
-metric reached > 0.5 at any step, when the env has one), and for every metric k in ``state.metrics``:
+metric reached > 0.5 at any step, when the env has one) with ``success_seconds`` (+ ``_std``: length * dt over the
+successful episodes only, NaN when none succeeded: the paper's "time"), and for every metric k in ``state.metrics``:
 ``<k>`` (mean over episodes of the per-episode mean), ``<k>_std``, ``<k>_max`` (mean over episodes of the
 per-episode maximum) and ``<k>_max_std``; e.g. ``eval/wall_force`` and ``eval/max_contact_force_max``.
 """
@@ -79,7 +80,15 @@ def make_evaluator(
             out[f"eval/{k}_max"] = acc["max"][k].mean()
             out[f"eval/{k}_max_std"] = acc["max"][k].std()
         if "success" in acc["max"]:
-            out["eval/success_rate"] = (acc["max"]["success"] > 0.5).astype(jnp.float32).mean()
+            succ = (acc["max"]["success"] > 0.5).astype(jnp.float32)
+            out["eval/success_rate"] = succ.mean()
+            # the paper's "time": seconds to the target over the successful episodes (NaN when none succeeded)
+            n = succ.sum()
+            t = acc["length"] * env.dt
+            mean_t = jnp.where(n > 0, (succ * t).sum() / jnp.maximum(n, 1.0), jnp.nan)
+            var_t = (succ * (t - mean_t) ** 2).sum() / jnp.maximum(n, 1.0)
+            out["eval/success_seconds"] = mean_t
+            out["eval/success_seconds_std"] = jnp.where(n > 0, jnp.sqrt(var_t), jnp.nan)
         return out
 
     return jax.jit(evaluate)

@@ -1,0 +1,138 @@
+"""The paper's Table III from training runs: the final evaluation of each run, mean +- std over seeds.
+
+    python scripts/table3.py results/gpu2/runs/* --out results/gpu2/table3
+
+Each RUN_DIR needs ``progress.csv`` (the last row with ``eval/success_rate`` is the run's final evaluation, made by
+the trainer with ``eval_episodes`` deterministic episodes), ``config.json`` (``algo``, ``config``) and
+``run_args.json`` (``phantom``, ``sim``). Runs with the same algo, phantom and preset are one table row; each
+column is the mean +- std over the row's seeds of the per-run value (itself a mean over that run's evaluation
+episodes). Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
+over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
+target (s) over successful episodes; share of episodes whose head left the lumen (wall crossing; a success with a
+crossing is not a valid navigation); training wall-clock time (s, compile included). Writes OUT.md and OUT.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+from typing import Any
+
+import numpy as np
+
+COLUMNS: tuple[tuple[str, str, float, int], ...] = (
+    # (header, progress.csv key, scale, digits)
+    ("reward", "eval/episode_reward", 1.0, 1),
+    ("mean force (N)", "eval/wall_force", 1.0, 2),
+    ("max contact force (N)", "eval/max_contact_force_max", 1.0, 2),
+    ("force proxy (N)", "eval/force_proxy", 1.0, 2),
+    ("success %", "eval/success_rate", 100.0, 1),
+    ("time (s), successes", "eval/success_seconds", 1.0, 2),
+    ("episodes crossing the wall %", "eval/head_outside_lumen_max", 100.0, 1),
+    ("train wall-clock (s)", "time", 1.0, 0),
+)
+
+
+def final_eval(progress_csv: str) -> dict[str, float]:
+    """The last row of a progress.csv that has an evaluation (``eval/success_rate``), as floats (NaN if empty)."""
+    last: dict[str, str] | None = None
+    with open(progress_csv) as f:
+        for row in csv.DictReader(f):
+            if row.get("eval/success_rate", "") not in ("", None):
+                last = row
+    if last is None:
+        raise ValueError(f"{progress_csv} has no evaluation row (column eval/success_rate)")
+    return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
+
+
+def read_run(run_dir: str) -> dict[str, Any]:
+    """``{algo, phantom, sim, seed, steps, eval}`` of one run directory."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    with open(os.path.join(run_dir, "run_args.json")) as f:
+        args = json.load(f)
+    ev = final_eval(os.path.join(run_dir, "progress.csv"))
+    inner = cfg.get("config", cfg)
+    return {
+        "run": run_dir,
+        "algo": cfg.get("algo", "?"),
+        "phantom": args.get("phantom", "?"),
+        "sim": args.get("sim") or args.get("env_kw", {}).get("sim") or "default",
+        "seed": inner.get("seed"),
+        "steps": ev.get("step"),
+        "eval_episodes": inner.get("eval_episodes"),
+        "eval": ev,
+    }
+
+
+def _mean_std(values: list[float]) -> tuple[float, float, int]:
+    """Mean and std over the finite values, and how many there were."""
+    x = np.array([v for v in values if math.isfinite(v)], np.float64)
+    if x.size == 0:
+        return math.nan, math.nan, 0
+    return float(x.mean()), float(x.std()), int(x.size)
+
+
+def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
+    """(Markdown, rows) grouping ``runs`` by (phantom, algo, sim)."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in runs:
+        groups.setdefault((r["phantom"], r["algo"], r["sim"]), []).append(r)
+    head = ["arch", "algo", "preset", "seeds", "env steps", "eval episodes / seed"] + [c[0] for c in COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
+    for (phantom, algo, sim), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: (r["seed"] is None, r["seed"]))
+        row: dict[str, Any] = {
+            "phantom": phantom,
+            "algo": algo,
+            "sim": sim,
+            "seeds": [r["seed"] for r in rs],
+            "steps": [r["steps"] for r in rs],
+            "per_seed": {},
+        }
+        cells = [phantom, algo.upper(), f"`{sim}`", ",".join(str(s) for s in row["seeds"])]
+        cells += [f"{int(min(row['steps'])):,}", str(rs[0]["eval_episodes"])]
+        for name, key, scale, digits in COLUMNS:
+            vals = [r["eval"].get(key, math.nan) * scale for r in rs]
+            m, s, n = _mean_std(vals)
+            row["per_seed"][name] = vals
+            row[name] = {"mean": m, "std": s, "n": n}
+            cells.append(
+                "-" if n == 0 else f"{m:.{digits}f} ± {s:.{digits}f}" + ("" if n == len(rs) else f" ({n})")
+            )
+        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(row)
+    return "\n".join(lines) + "\n", rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="run directories")
+    ap.add_argument("--out", default=None, help="write OUT.md and OUT.json")
+    a = ap.parse_args(argv)
+    runs = []
+    for d in a.runs:
+        try:
+            runs.append(read_run(d))
+        except (OSError, ValueError) as e:  # a run cut before its final evaluation
+            print(f"skipped {d}: {e}", file=sys.stderr)
+    if not runs:
+        print("no run with a final evaluation", file=sys.stderr)
+        return 1
+    md, rows = table(runs)
+    print(md)
+    if a.out:
+        with open(a.out + ".md", "w") as f:
+            f.write(md)
+        with open(a.out + ".json", "w") as f:
+            json.dump({"command": "python scripts/table3.py " + " ".join(a.runs), "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
