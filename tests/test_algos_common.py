@@ -140,6 +140,15 @@ def obs_batch(obs: object) -> tuple[int, int]:
     return (leaf.shape[0], 2)
 
 
+def test_obs_codec_compacts_only_pixel_observations() -> None:
+    from tests.helpers import tiny_jax_env
+
+    # the navigation env has render_from_state whatever its obs_type: state observations are stored as they are
+    assert not acting.make_obs_codec(tiny_jax_env(obs_type="state"), compact_pixels=True).compact
+    assert acting.make_obs_codec(tiny_jax_env(obs_type="pixels"), compact_pixels=True).compact
+    assert acting.make_obs_codec(tiny_jax_env(obs_type="both"), compact_pixels=True).compact
+
+
 def test_compact_pixel_replay_rerenders_same_images() -> None:
     for obs_type in ("dict",):  # the array-obs path is exercised by tests/test_ddpg.py (image probe)
         env = ImageProbeEnv(size=36, obs_type=obs_type, episode_length=4)
