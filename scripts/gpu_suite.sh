@@ -36,7 +36,7 @@ bench)
   done
   fast=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}
   run 90 "bench_${fast}_px" "${B[@]}" --sim "$fast" --obs pixels --batch-sizes 4096 --steps 10 --json "$OUT/bench_${fast}_px.json"
-  [ -f scripts/profile_step.py ] && run 200 profile python scripts/profile_step.py --phantom arch1 --sim exact "$fast" --num-envs 4096 --json "$OUT/profile.json" --markdown "$OUT/PROFILE.md"
+  [ -f scripts/profile_step.py ] && run 230 profile python scripts/profile_step.py --phantom arch1 --sim exact "$fast" --num-envs 4096 --steps 5 --warmup-steps 30 --json "$OUT/profile.json" --markdown "$OUT/PROFILE.md"
   ;;
 train)
   sim=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}

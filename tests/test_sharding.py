@@ -1,5 +1,6 @@
 """Data-parallel training (``mjxcath.algos.sharding``): DDPG and PPO on 4 forced host devices end with the same
-parameters as on 1 device (same global batch and seed), and a checkpoint written with 4 devices restores with 1.
+parameters as on 1 device (same global batch and seed), a checkpoint written with 4 devices restores with 1, and
+the data-parallel path on a 1-device mesh (``mesh_always``) matches the plain one.
 
 The device count is fixed when jax starts (``--xla_force_host_platform_device_count``), so each part runs in a
 subprocess with its own ``XLA_FLAGS``.
@@ -81,7 +82,7 @@ WRITE = COMMON + textwrap.dedent(
 # 1 device: drop the final 4-device checkpoint, resume the midway one and finish the run.
 RESUME = COMMON + textwrap.dedent(
     """
-    import os, shutil
+    import dataclasses, os, shutil
     from mjxcath.algos.checkpoint import latest_checkpoint
     assert jax.local_device_count() == 1, jax.devices()
     out = {}
@@ -96,6 +97,9 @@ RESUME = COMMON + textwrap.dedent(
         out[f"{name}_policy"] = flat(policy)
         params, _ = algo.train(env, make(96, 1, checkpoint_every=48), run_dir=run_dir, resume=True)
         out[f"{name}_resumed"] = flat(params)
+        # the data-parallel code path on a 1-device mesh (what a single GPU can check of it)
+        params, _ = algo.train(env, dataclasses.replace(make(96, 1), mesh_always=True))
+        out[f"{name}_mesh1"] = flat(params)
     np.savez(f"{OUT}/resumed.npz", **out)
     """
 )
@@ -128,6 +132,7 @@ def test_data_parallel_matches_single_device_and_checkpoints_reshard(tmp_path: o
         assert r[f"{name}_policy"].shape == p[f"{name}_1"].shape and np.isfinite(r[f"{name}_policy"]).all()
         np.testing.assert_allclose(p[f"{name}_4"], p[f"{name}_1"], rtol=1e-4, atol=1e-5, err_msg=name)
         np.testing.assert_allclose(r[f"{name}_resumed"], p[f"{name}_1"], rtol=1e-4, atol=1e-5, err_msg=name)
+        np.testing.assert_allclose(r[f"{name}_mesh1"], p[f"{name}_1"], rtol=1e-4, atol=1e-5, err_msg=name)
 
 
 @pytest.mark.parametrize("cls", [DDPGConfig, PPOConfig])

@@ -50,6 +50,9 @@ class DDPGConfig:
     """Parallel environments."""
     num_devices: int = 1
     """Devices to split the env batch across; 0 = all local devices (num_envs must be divisible by it)."""
+    mesh_always: bool = False
+    """Place the training state on a device mesh and jit with shardings even on one device: the data-parallel
+    code path of ``num_devices > 1``, runnable (and checkable) on a single GPU."""
     unroll_length: int = 1
     """Env steps per env per training iteration."""
     updates_per_iteration: int = 1
@@ -491,7 +494,9 @@ def train(
     ts = jax.jit(learner.init)(jax.random.PRNGKey(cfg.seed))
     num_devices = sharding.resolve_num_devices(cfg.num_devices)
     jit_kw: dict[str, Any] = {}
-    if num_devices > 1:  # data parallel: env axis split across devices, the rest replicated
+    if (
+        num_devices > 1 or cfg.mesh_always
+    ):  # data parallel: env axis split across devices, the rest replicated
         mesh = sharding.make_mesh(num_devices)
         shardings = sharding.train_state_shardings(ts, mesh, cfg.num_envs, DATA_PARALLEL_AXES)
         ts = sharding.place(ts, shardings)

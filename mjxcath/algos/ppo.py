@@ -60,6 +60,9 @@ class PPOConfig:
     """Vectorised environments stepped together."""
     num_devices: int = 1
     """Devices to split the env batch across; 0 = all local devices (num_envs must be divisible by it)."""
+    mesh_always: bool = False
+    """Place the training state on a device mesh and jit with shardings even on one device: the data-parallel
+    code path of ``num_devices > 1``, runnable (and checkable) on a single GPU."""
     unroll_length: int = 32
     """Steps per env per iteration; an iteration collects ``num_envs * unroll_length`` transitions."""
     num_minibatches: int = 8
@@ -645,7 +648,9 @@ def train(
     ts = init_train_state(env, networks, config, optimizer)
     num_devices = sharding.resolve_num_devices(config.num_devices)
     out_shardings = None
-    if num_devices > 1:  # data parallel: env axis split across devices, the rest replicated
+    if (
+        num_devices > 1 or config.mesh_always
+    ):  # data parallel: env axis split across devices, the rest replicated
         mesh = sharding.make_mesh(num_devices)
         shardings = sharding.train_state_shardings(ts, mesh, config.num_envs, DATA_PARALLEL_AXES)
         ts = sharding.place(ts, shardings)
