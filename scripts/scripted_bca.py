@@ -32,9 +32,8 @@ import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
 import mjxcath.phantoms.arch  # noqa: E402,F401  (registers the arches)
-from mjxcath.catheter import cathsim  # noqa: E402
 from mjxcath.phantoms import get_phantom  # noqa: E402
-from mjxcath.physics import get_physics  # noqa: E402
+from mjxcath.presets import get_sim_preset  # noqa: E402
 from mjxcath.scene import Scene, build_scene  # noqa: E402
 
 
@@ -60,13 +59,16 @@ class Args:
     """Weight of the head's distance from the centerline in the cost."""
     success: float = 0.008
     """Success radius (m): the search stops once the head is this close to the target."""
-    physics: str = "cathsim_nofluid"
-    """Physics preset of the search."""
-    replay_physics: str = ""
-    """If set, also replay the recorded actions with this preset (e.g. ``cathsim``)."""
-    json_out: str = "docs/scripted_bca_{phantom}.json"
+    sim: str = "nofluid"
+    """Simulation preset of the search (``mjxcath.presets.SIM_PRESETS``)."""
+    replay_sims: tuple[str, ...] = ("exact",)
+    """Also replay the recorded actions open-loop in MuJoCo C with these presets."""
+    decimals: int = 4
+    """Actions are rounded to this many decimals before they are applied, so that the recorded sequence is
+    exactly the executed one (the trajectory through the jams is sensitive to 1e-6 changes of the actions)."""
+    json_out: str = "mjxcath/phantoms/data/reach_{phantom}_{target}.json"
     """Where the actions and results go."""
-    png_out: str = "docs/img/scripted_{phantom}.png"
+    png_out: str = "docs/img/reach_{phantom}.png"
     """Where the picture goes."""
     replay_env: str = ""
     """If set: only replay the actions of this JSON file in ``mjxcath.make("navigate", ...)`` (``impl``,
@@ -86,6 +88,8 @@ class Sim:
       path: (P, 3) insertion -> target centerline resampled at 0.5 mm.
       arclen: (P,) arc length of ``path`` from the insertion point.
       rotator_dof: dof address of the rotator joint.
+      lumen_segments: (S, 2, 3) segments of every lumen centerline of the phantom.
+      lumen_radii: (S,) lumen radius per segment.
     """
 
     scene: Scene
@@ -94,11 +98,14 @@ class Sim:
     path: np.ndarray
     arclen: np.ndarray
     rotator_dof: int
+    lumen_segments: np.ndarray
+    lumen_radii: np.ndarray
 
 
-def make_sim(phantom: str, target: str, physics: str) -> Sim:
-    """Build the CathSim wire in ``phantom`` with ``physics`` and the target centerline."""
-    sc = build_scene(cathsim(), get_phantom(phantom), get_physics(physics))
+def make_sim(phantom: str, target: str, sim: str) -> Sim:
+    """Build ``phantom`` with the catheter and physics of the sim preset ``sim`` and the target centerline."""
+    cath, phys = get_sim_preset(sim)
+    sc = build_scene(cath, get_phantom(phantom), phys)
     m = sc.model
     cl = sc.phantom.centerlines[target][:, :3]
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(cl, axis=0), axis=1))])
@@ -106,7 +113,17 @@ def make_sim(phantom: str, target: str, physics: str) -> Sim:
     path = np.stack([np.interp(ss, s, cl[:, j]) for j in range(3)], axis=1)
     rv = int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "rotator")])
     tgt = m.site_pos[sc.target_sites[target]].copy()
-    return Sim(sc, mujoco.MjData(m), tgt, path, ss, rv)
+    segs = [np.stack([c[:-1, :3], c[1:, :3]], axis=1) for c in sc.phantom.lumen.values()]
+    rads = [0.5 * (c[:-1, 3] + c[1:, 3]) for c in sc.phantom.lumen.values()]
+    return Sim(sc, mujoco.MjData(m), tgt, path, ss, rv, np.concatenate(segs), np.concatenate(rads))
+
+
+def outside_lumen(sim: Sim, point: np.ndarray) -> bool:
+    """Whether ``point`` (3,) is outside every lumen tube (the env's ``head_outside_lumen`` test)."""
+    a, b = sim.lumen_segments[:, 0], sim.lumen_segments[:, 1]
+    ab = b - a
+    t = np.clip(np.sum((point - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
+    return bool(np.all(np.linalg.norm(point - (a + t[:, None] * ab), axis=1) > sim.lumen_radii))
 
 
 def head(sim: Sim) -> np.ndarray:
@@ -128,11 +145,12 @@ def control_step(sim: Sim, action: np.ndarray) -> None:
         mujoco.mj_step(sim.scene.model, sim.data)
 
 
-def servo(sim: Sim, push: float, angle: float) -> np.ndarray:
-    """(2,) action: ``push`` on the slider, P-D rotator command towards the rotator angle ``angle``."""
+def servo(sim: Sim, push: float, angle: float, decimals: int = 4) -> np.ndarray:
+    """(2,) action: ``push`` on the slider, P-D rotator command towards the rotator angle ``angle``, rounded
+    to ``decimals``."""
     d = sim.data
     rot = 2.0 * (angle - d.qpos[sim.scene.rotator_qpos]) - 0.1 * d.qvel[sim.rotator_dof]
-    return np.array([push, np.clip(rot, -1.0, 1.0)])
+    return np.round(np.array([push, np.clip(rot, -1.0, 1.0)]), decimals)
 
 
 def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
@@ -160,13 +178,13 @@ def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
             costs = []
             for push, offset in plan:
                 for _ in range(args.k):
-                    control_step(sim, servo(sim, push, q0 + offset))
+                    control_step(sim, servo(sim, push, q0 + offset, args.decimals))
                 costs.append(cost(sim, args.lateral_weight))
             scores.append(min(costs) + 0.3 * costs[-1])
         prev = plans[int(np.argmin(scores))]
         mujoco.mj_setState(m, d, saved, spec)
         for _ in range(args.k):
-            a = servo(sim, prev[0, 0], q0 + prev[0, 1])
+            a = servo(sim, prev[0, 0], q0 + prev[0, 1], args.decimals)
             control_step(sim, a)
             actions.append(a)
             best = min(best, float(np.linalg.norm(head(sim) - sim.target)))
@@ -178,19 +196,29 @@ def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
     return np.array(actions), best
 
 
-def replay(sim: Sim, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Replay ``actions`` (T, 2) from reset. Returns head path (T, 3), distances (T,), final links (L, 3)."""
+def replay(sim: Sim, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Replay ``actions`` (T, 2) open-loop from reset.
+
+    Returns head path (T, 3), distances to the target (T,), final link centres (L, 3) and the per-step
+    head-outside-lumen flags (T,) bool.
+    """
     mujoco.mj_resetData(sim.scene.model, sim.data)
     path = np.zeros((len(actions), 3))
+    out = np.zeros(len(actions), bool)
     for t, a in enumerate(actions):
         control_step(sim, a)
         path[t] = head(sim)
+        out[t] = outside_lumen(sim, path[t])
     links = sim.data.geom_xpos[sim.scene.catheter_geoms].copy()
-    return path, np.linalg.norm(path - sim.target, axis=1), links
+    return path, np.linalg.norm(path - sim.target, axis=1), links, out
 
 
-def replay_env(path: str, impl: str) -> dict[str, float | int | None]:
-    """Replay a recorded JSON's actions in the jitted navigation env; returns distances (mm) and done step."""
+def replay_env(path: str, impl: str) -> dict[str, float | int | str | None]:
+    """Replay a recorded JSON's actions open-loop in the jitted navigation env (reset key 0, no insertion noise).
+
+    Returns the closest and last head-target distances (mm), the first ``done`` step and the number of steps
+    with ``metrics["head_outside_lumen"]``.
+    """
     import jax
     import jax.numpy as jnp
 
@@ -201,23 +229,39 @@ def replay_env(path: str, impl: str) -> dict[str, float | int | None]:
         "navigate",
         phantom=rec["phantom"],
         target=rec["target"],
-        physics=rec["physics"],
+        sim=rec["sim"],
         impl=impl,
         insertion_noise=0.0,
     )
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     state = reset(jax.random.PRNGKey(0))
-    dists, done_at = [], None
+    dists, done_at, outside = [], None, 0
     for t, a in enumerate(rec["actions"]):
         state = step(state, jnp.asarray(a, jnp.float32))
         dists.append(float(state.metrics["distance"]))
+        outside += int(state.metrics["head_outside_lumen"] > 0)
         if done_at is None and bool(state.done):
             done_at = t + 1
+            break
     return {
+        "sim": rec["sim"],
         "impl": impl,
         "best_distance_mm": round(min(dists) * 1e3, 2),
         "distance_at_last_step_mm": round(dists[-1] * 1e3, 2),
         "first_done_step": done_at,
+        "head_outside_lumen_steps": outside,
+    }
+
+
+def replay_summary(sim: Sim, actions: np.ndarray, success: float) -> dict[str, float | int | None]:
+    """Open-loop replay of ``actions`` in ``sim``: closest/last distance (mm), first success step, outside steps."""
+    _, dist, _, out = replay(sim, actions)
+    hit = np.flatnonzero(dist <= success)
+    return {
+        "best_distance_mm": round(float(dist.min()) * 1e3, 2),
+        "final_distance_mm": round(float(dist[-1]) * 1e3, 2),
+        "first_success_step": int(hit[0]) + 1 if len(hit) else None,
+        "head_outside_lumen_steps": int(out[: hit[0] + 1 if len(hit) else len(out)].sum()),
     }
 
 
@@ -226,38 +270,31 @@ def main(args: Args) -> None:
     if args.replay_env:
         print(json.dumps(replay_env(args.replay_env, args.env_impl)))
         return
-    sim = make_sim(args.phantom, args.target, args.physics)
+    sim = make_sim(args.phantom, args.target, args.sim)
     t0 = time.time()
     actions, best = search(sim, args)
     wall = time.time() - t0
-    path, dist, links = replay(sim, actions)
+    path, dist, links, _ = replay(sim, actions)
     control_dt = sim.scene.physics.control_dt
-    hit = np.flatnonzero(dist <= args.success)
     result = {
         "phantom": args.phantom,
         "target": args.target,
-        "physics": args.physics,
+        "sim": args.sim,
+        "reset": "mj_resetData (straight wire, slider 0, no insertion noise); env: insertion_noise=0, key 0",
         "seed": args.seed,
         "search": {"k": args.k, "n": args.n, "h": args.h, "lateral_weight": args.lateral_weight},
         "search_wall_s": round(wall, 1),
         "control_dt": control_dt,
         "steps": len(actions),
-        "best_distance_mm": round(float(dist.min()) * 1e3, 2),
-        "final_distance_mm": round(float(dist[-1]) * 1e3, 2),
-        "first_success_step": int(hit[0]) + 1 if len(hit) else None,
+        args.sim: replay_summary(sim, actions, args.success),
         "simulated_s": round(len(actions) * control_dt, 3),
-        "actions": np.round(actions, 6).tolist(),
     }
-    if args.replay_physics:
-        rsim = make_sim(args.phantom, args.target, args.replay_physics)
-        _, rdist, _ = replay(rsim, np.round(actions, 6))
-        result["replay"] = {
-            "physics": args.replay_physics,
-            "best_distance_mm": round(float(rdist.min()) * 1e3, 2),
-            "final_distance_mm": round(float(rdist[-1]) * 1e3, 2),
-        }
+    for name in args.replay_sims:
+        result[name] = replay_summary(make_sim(args.phantom, args.target, name), actions, args.success)
+    result["actions"] = actions.tolist()
     print(json.dumps({k: v for k, v in result.items() if k != "actions"}))
-    with open(args.json_out.format(phantom=args.phantom), "w") as f:
+    fmt = {"phantom": args.phantom, "target": args.target}
+    with open(args.json_out.format(**fmt), "w") as f:
         json.dump(result, f)
     fig, ax = plt.subplots(figsize=(6, 6))
     v = sim.scene.phantom.visual_vertices * 1e3
@@ -270,11 +307,11 @@ def main(args: Args) -> None:
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(
-        f"{args.phantom}: closest head-target {dist.min() * 1e3:.1f} mm, "
+        f"{args.phantom} ({args.sim}): closest head-target {dist.min() * 1e3:.1f} mm, "
         f"{len(actions)} steps ({len(actions) * control_dt:.2f} s)"
     )
     ax.legend(loc="lower left", fontsize=8)
-    fig.savefig(args.png_out.format(phantom=args.phantom), dpi=80)
+    fig.savefig(args.png_out.format(**fmt), dpi=80)
 
 
 if __name__ == "__main__":
