@@ -8,10 +8,15 @@ step (mean and max over steps), the wall-force deviation and whether the success
 target: did the head come within ``success_radius`` of it, the navigation env's success test). The
 single-thread physics throughput of each preset is measured on the same runs (time spent inside ``mj_step``
 only).
+
+``wall_check`` is the adversarial counterpart: full push with full rotation into the wall (``make_wall_sequences``),
+the head tested against ``Phantom.lumen`` as the env's ``head_outside_lumen`` does, wall crossings told apart from
+exits through an open vessel end; it reports crossings, depth, wall forces, solver iterations and C cost per preset.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Sequence
@@ -19,7 +24,10 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from mjxcath.catheter import CatheterConfig
 from mjxcath.phantoms import get_phantom
+from mjxcath.phantoms.base import Phantom
+from mjxcath.physics import PhysicsConfig
 from mjxcath.presets import get_sim_preset
 from mjxcath.scene import Scene, build_scene
 
@@ -242,3 +250,242 @@ def evaluate(
             "acceptable": head_mean < ACCEPT_MEAN_HEAD_MM and not any(r["diverged"] for r in rows),
         }
     return {"reference": reference, "success_radius": success_radius, "runs": runs, "summary": summary}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Adversarial wall check: does the wall hold when the wire is pushed hard into it?
+
+WALL_PUSH_MEAN = 0.8
+"""Mean push action of the smoothed random wall sequences."""
+
+
+def make_wall_sequences(
+    num_steps: int = 300, seeds: Sequence[int] = (0,), flip_every: Sequence[int] = (10, 40)
+) -> list[ActionSequence]:
+    """Adversarial sequences that push the wire into the wall as hard as the action space allows.
+
+    ``push_rot+`` / ``push_rot-``: full push with full rotation either way; ``push_flip<k>``: full push, full
+    rotation whose sign flips every ``k`` control steps; ``rand_push<seed>``: smoothed random actions with a
+    push mean of ``WALL_PUSH_MEAN`` and a full-scale rotation (clipped to [-1, 1]).
+
+    Returns:
+      The sequences; each ``actions`` has shape (num_steps, 2).
+    """
+    t = np.arange(num_steps)
+    ones = np.ones(num_steps)
+    seqs = [
+        ActionSequence("push_rot+", np.stack([ones, ones], axis=1)),
+        ActionSequence("push_rot-", np.stack([ones, -ones], axis=1)),
+    ]
+    for k in flip_every:
+        sign = np.where((t // k) % 2 == 0, 1.0, -1.0)
+        seqs.append(ActionSequence(f"push_flip{k}", np.stack([ones, sign], axis=1)))
+    for seed in seeds:
+        rng = np.random.default_rng(1000 + seed)
+        a = _smooth_random(rng, num_steps, WALL_PUSH_MEAN, corr_steps=5)
+        a[:, 1] = np.clip(a[:, 1] / 0.6 * 1.5, -1.0, 1.0)  # rotation at full scale
+        seqs.append(ActionSequence(f"rand_push{seed}", a))
+    return seqs
+
+
+def lumen_segments(phantom: Phantom) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lumen as capsule segments, exactly as the navigation env's ``head_outside_lumen`` builds it.
+
+    Returns:
+      (segments (S, 2, 3), radii (S,), terminal (S, 2) bool): each consecutive pair of ``phantom.lumen`` (or
+      ``centerlines``) rows with the mean of the two radii; ``terminal[s]`` marks whether the segment's start /
+      end is the first / last point of its polyline (a vessel end).
+    """
+    segs, rads, term = [], [], []
+    for cl in (phantom.lumen or phantom.centerlines).values():
+        cl = np.asarray(cl, float)
+        segs.append(np.stack([cl[:-1, :3], cl[1:, :3]], axis=1))
+        rads.append(0.5 * (cl[:-1, 3] + cl[1:, 3]))
+        t = np.zeros((len(cl) - 1, 2), bool)
+        t[0, 0] = t[-1, 1] = True
+        term.append(t)
+    if not segs:
+        raise ValueError(f"phantom {phantom.name!r} has neither lumen nor centerlines")
+    return np.concatenate(segs), np.concatenate(rads), np.concatenate(term)
+
+
+def depth_outside_lumen(
+    points: np.ndarray, segments: np.ndarray, radii: np.ndarray, terminal: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """How far (m) each of ``points`` ((N, 3)) lies outside the lumen: min over segments of distance - radius.
+
+    Positive means outside every segment's tube (the env's ``head_outside_lumen`` is ``depth > 0``).
+
+    Args:
+      points: (N, 3).
+      segments, radii, terminal: from ``lumen_segments`` (``terminal`` None: no vessel ends known).
+
+    Returns:
+      (depth (N,) m, past_end (N,) bool): ``past_end`` is True where the nearest lumen tube is the last (or
+      first) segment of a vessel and the point lies beyond that vessel end (an exit through an open end or end
+      cap, not through the side wall).
+    """
+    p = np.asarray(points, float)[:, None, :]  # (N, 1, 3)
+    a, b = segments[None, :, 0], segments[None, :, 1]  # (1, S, 3)
+    ab = b - a
+    t_raw = np.sum((p - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
+    t = np.clip(t_raw, 0.0, 1.0)
+    dist = np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+    gap = dist - radii[None]
+    nearest = np.argmin(gap, axis=1)
+    depth = gap[np.arange(len(gap)), nearest]
+    past_end = np.zeros(len(gap), bool)
+    if terminal is not None:
+        tn = t_raw[np.arange(len(gap)), nearest]
+        past_end = (terminal[nearest, 0] & (tn < 0.0)) | (terminal[nearest, 1] & (tn > 1.0))
+    return depth, past_end
+
+
+@dataclasses.dataclass(frozen=True)
+class WallRun:
+    """One adversarial sequence in one scene, one row per control step where arrays.
+
+    Attributes:
+      depth: (T,) signed head depth outside the lumen after each control step (m; > 0: outside).
+      past_end: (T,) whether the head is beyond a vessel end (see ``depth_outside_lumen``), not across a side
+      wall.
+      wall_force: (T,) sum of the catheter-wall normal contact forces after each control step (N).
+      niter: (P,) solver iterations of every physics step (``data.solver_niter``, islands off).
+      step_seconds: wall-clock seconds inside ``mj_step``.
+      diverged: whether the state became non-finite (the run stops there).
+    """
+
+    depth: np.ndarray
+    past_end: np.ndarray
+    wall_force: np.ndarray
+    niter: np.ndarray
+    step_seconds: float
+    diverged: bool
+
+
+def run_wall_sequence(scene: Scene, actions: np.ndarray) -> WallRun:
+    """Run ``actions`` ((T, 2)) open-loop in MuJoCo C from the reset state and watch the head and the wall.
+
+    Constraint islands are disabled (on a copy of the model) so that ``solver_niter`` counts the iterations of
+    one solve over the whole scene, as MJX does on the GPU.
+    """
+    model = copy.copy(scene.model)
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetData(model, data)
+    mujoco.mj_forward(model, data)
+    segs, rads, term = lumen_segments(scene.phantom)
+    wall_mask = np.zeros(model.ngeom, bool)
+    wall_mask[scene.wall_geoms] = True
+    num_steps = len(actions)
+    heads = np.full((num_steps, 3), np.nan)
+    force = np.full(num_steps, np.nan)
+    niter: list[int] = []
+    seconds, diverged = 0.0, False
+    for k in range(num_steps):
+        data.ctrl[:] = np.clip(actions[k], -1.0, 1.0)
+        for _ in range(scene.physics.substeps):
+            t0 = time.perf_counter()
+            mujoco.mj_step(model, data)
+            seconds += time.perf_counter() - t0
+            niter.append(int(data.solver_niter[0]))
+        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+            diverged = True
+            break
+        heads[k] = data.site_xpos[scene.head_site]
+        force[k] = wall_force(model, data, wall_mask)
+    done = np.isfinite(heads[:, 0])
+    depth, past_end = np.full(num_steps, np.nan), np.zeros(num_steps, bool)
+    depth[done], past_end[done] = depth_outside_lumen(heads[done], segs, rads, term)
+    return WallRun(
+        depth=depth,
+        past_end=past_end,
+        wall_force=force,
+        niter=np.asarray(niter),
+        step_seconds=seconds,
+        diverged=diverged,
+    )
+
+
+def summarise_wall_runs(runs: Sequence[WallRun], substeps: int) -> dict[str, float | int | bool]:
+    """Aggregate ``WallRun`` s of one preset (all phantoms and sequences).
+
+    Returns:
+      ``runs``, ``runs_outside`` (runs with the head outside the lumen at some step, the env's definition),
+      ``runs_wall`` (runs where it crossed a side wall: outside and not past a vessel end; a diverged run
+      counts), ``steps``, ``steps_outside``, ``steps_wall``, ``max_depth_mm`` / ``max_wall_depth_mm``
+      (deepest head position outside the lumen / across a side wall; 0 if never), ``force_mean`` /
+      ``force_p99`` / ``force_max`` (N, over all steps), ``niter_mean`` / ``niter_max``,
+      ``ms_per_control_step`` (MuJoCo C, one thread), ``diverged``, ``holds`` (no side-wall crossing, no
+      divergence).
+    """
+    depth = np.concatenate([r.depth for r in runs])
+    through = np.concatenate([(r.depth > 0) & ~r.past_end for r in runs])
+    force = np.concatenate([r.wall_force for r in runs])
+    niter = np.concatenate([r.niter for r in runs])
+    ok = np.isfinite(depth)
+    outside = [bool(np.nanmax(r.depth, initial=-np.inf) > 0) for r in runs]
+    wall = [bool(r.diverged or np.any((r.depth > 0) & ~r.past_end)) for r in runs]
+    seconds = sum(r.step_seconds for r in runs)
+    physics_steps = len(niter)
+    return {
+        "runs": len(runs),
+        "runs_outside": int(sum(outside)),
+        "steps": int(ok.sum()),
+        "runs_wall": int(sum(wall)),
+        "steps_outside": int((depth[ok] > 0).sum()),
+        "steps_wall": int(through[ok].sum()),
+        "max_depth_mm": float(max(np.max(depth[ok], initial=0.0), 0.0) * 1e3),
+        "max_wall_depth_mm": float(max(np.max(depth[ok & through], initial=0.0), 0.0) * 1e3),
+        "force_mean": float(np.mean(force[ok])) if ok.any() else float("nan"),
+        "force_p99": float(np.percentile(force[ok], 99)) if ok.any() else float("nan"),
+        "force_max": float(np.max(force[ok])) if ok.any() else float("nan"),
+        "niter_mean": float(np.mean(niter)) if len(niter) else float("nan"),
+        "niter_max": int(np.max(niter)) if len(niter) else 0,
+        "ms_per_control_step": 1e3 * seconds / max(physics_steps / substeps, 1e-9),
+        "diverged": any(r.diverged for r in runs),
+        "holds": not any(wall),
+    }
+
+
+def wall_check(
+    presets: Sequence[str | tuple[str, CatheterConfig, PhysicsConfig]],
+    phantoms: Sequence[str | Phantom],
+    sequences: Sequence[ActionSequence],
+    log=None,
+) -> dict:
+    """Run the adversarial ``sequences`` on every phantom in every preset and summarise per preset.
+
+    Args:
+      presets: preset names, or ``(name, catheter, physics)`` triples for candidates not in ``SIM_PRESETS``.
+      phantoms: phantom names or phantoms (e.g. one built with thicker staves).
+      sequences: e.g. ``make_wall_sequences()``.
+      log: optional ``print``-like callable for one line per run.
+
+    Returns:
+      ``{"runs": [{preset, phantom, sequence, outside_steps, max_depth_mm, force_max, niter_max}], "summary":
+      {preset: summarise_wall_runs(...)}}``.
+    """
+    named = [(p, *get_sim_preset(p)) if isinstance(p, str) else tuple(p) for p in presets]
+    rows, by_preset = [], {name: [] for name, _, _ in named}
+    for ph in phantoms:
+        phantom = get_phantom(ph)
+        ph_name = phantom.name
+        for name, cath, phys in named:
+            scene = build_scene(cath, phantom, phys)
+            for seq in sequences:
+                run = run_wall_sequence(scene, seq.actions)
+                by_preset[name].append(run)
+                row = {"preset": name, "phantom": ph_name, "sequence": seq.name}
+                row.update(summarise_wall_runs([run], phys.substeps))
+                rows.append(row)
+                if log is not None:
+                    log(
+                        f"{ph_name:>6} {seq.name:>11} {name:>16}: outside {row['steps_outside']:3d}/"
+                        f"{row['steps']:3d} steps (through wall {row['steps_wall']:3d}, "
+                        f"{row['max_wall_depth_mm']:5.2f} mm), force max "
+                        f"{row['force_max']:7.2f} N, niter mean {row['niter_mean']:5.1f} max {row['niter_max']:3d}, "
+                        f"{row['ms_per_control_step']:6.2f} ms/ctrl{' DIVERGED' if row['diverged'] else ''}"
+                    )
+    summary = {name: summarise_wall_runs(by_preset[name], phys.substeps) for name, _, phys in named}
+    return {"runs": rows, "summary": summary}

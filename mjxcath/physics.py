@@ -41,6 +41,14 @@ class PhysicsConfig:
     """Contact margin of the vessel wall geoms (m): contacts act within this distance of the wall."""
     condim: int = 1
     """Contact dimensionality (1: frictionless)."""
+    wall_solref: tuple[float, float] | None = None
+    """``solref`` (time constant s, damping ratio) of the catheter-wall contacts; None: MuJoCo's default (0.02,
+    1). MuJoCo raises a time constant below ``2 * timestep`` to ``2 * timestep`` (the stiffest stable contact).
+    When set (or ``wall_solimp`` is), the wall geoms get contact priority 1 so the wall's parameters are used
+    for its contacts instead of being averaged with the catheter geom's."""
+    wall_solimp: tuple[float, float, float, float, float] | None = None
+    """``solimp`` (dmin, dmax, width m, midpoint, power) of the catheter-wall contacts; None: MuJoCo's default
+    (0.9, 0.95, 0.001, 0.5, 2)."""
     naconmax_per_env: int = 400
     """Contact capacity per env for ``impl="warp"`` (MJX sums it over all envs)."""
     njmax: int = 2000

@@ -18,12 +18,14 @@ from collections.abc import Callable
 from mjxcath.catheter import CatheterConfig, cathsim
 from mjxcath.physics import PHYSICS_PRESETS, PhysicsConfig
 
-TRAINING_DEFAULT = "nofluid"
-"""The training default: CathSim 2024 physics without the fluid model (0.10 mm mean head deviation from ``exact``,
-docs/FIDELITY.md). ``nofluid_dt12`` is faster (5.0x ``exact`` on an H100, docs/BENCHMARKS.md) and passes the 2 mm
-head-deviation bar on scripted sequences, but under a trained policy's pushing the wire penetrates the wall staves
-in it (4 of 4 episodes against 0 of 4 for ``nofluid``, docs/RESULTS.md), so it is no longer the default; pass
-``--sim nofluid_dt12`` to use it. The GPU speed of ``nofluid`` has not been measured yet."""
+TRAINING_DEFAULT = "nofluid_stiff"
+"""The training default: CathSim 2024 physics without the fluid model and with the stiffest wall contacts MuJoCo
+allows at a 4 ms step (wall ``solref`` 8 ms instead of 20 ms). It is the only preset found that holds the wall in
+the adversarial wall check (``mjxcath.fidelity.wall_check``: full push with full rotation into the wall of tube,
+arch1 and arch2; docs/FIDELITY.md, "Wall check"), the trained DDPG policy's head stays in the lumen with it (0 of 4
+episodes outside, like ``nofluid``; ``nofluid_dt12``: 4 of 4), and its mean head deviation from ``exact`` is
+0.49 mm. Same MuJoCo C cost per control step as ``nofluid``. ``nofluid`` (default 20 ms contacts) lets full push +
+rotation through the tube's wall; ``nofluid_dt12`` and ``stiff_dt6`` are faster but do not hold the wall."""
 
 
 def coarsen_catheter(
@@ -112,6 +114,19 @@ SIM_PRESETS: dict[str, Callable[[], SimPreset]] = {
     "fast_cg": lambda: (
         coarsen_catheter(cathsim(), 40, 2),
         _physics(timestep=0.012, substeps=1, solver="cg", iterations=20, tolerance=1e-6),
+    ),
+    # exact wire, no fluid, 4 ms x 3, Newton 100 it, wall contacts at the stiffest time constant MuJoCo allows
+    # (solref 8 ms = 2 * timestep instead of the default 20 ms). Fidelity: 0.49 mm mean / 5.4 mm max head
+    # deviation from exact; holds the wall in the adversarial check (tube, arch1, arch2); DDPG policy replay
+    # 0 of 4 episodes outside the lumen. The training default.
+    "nofluid_stiff": lambda: (cathsim(), _physics(wall_solref=(0.008, 1.0))),
+    # exact wire, no fluid, 6 ms x 2, Newton capped at 10 iterations (tol 1e-6), wall solref 12 ms (= 2 *
+    # timestep, the stiffest MuJoCo allows at 6 ms). Fidelity 0.43 mm mean / 5.0 mm max from exact, ~1.5x
+    # nofluid_stiff in C, but the wall is marginal: the adversarial check sees short crossings (0.2-2 mm deep;
+    # docs/FIDELITY.md, "Wall check"), so it is not the default
+    "stiff_dt6": lambda: (
+        cathsim(),
+        _physics(timestep=0.006, substeps=2, iterations=10, tolerance=1e-6, wall_solref=(0.012, 1.0)),
     ),
     # 28 links (26 body + 2 tip) of ~6.1 mm, no fluid, 12 ms x 1, Newton 10 iterations
     "links28_dt12": lambda: (

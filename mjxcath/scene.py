@@ -110,6 +110,12 @@ def build_scene(catheter: CatheterConfig, phantom: Phantom, physics: PhysicsConf
             )
             if block.type == "mesh":
                 g.meshname = block.mesh[i]
+            if physics.wall_solref is not None or physics.wall_solimp is not None:
+                g.priority = 1  # the wall's solref/solimp decide its contacts (no mixing with the wire's)
+                if physics.wall_solref is not None:
+                    g.solref = np.asarray(physics.wall_solref, float)
+                if physics.wall_solimp is not None:
+                    g.solimp = np.asarray(physics.wall_solimp, float)
             k += 1
     spec.add_mesh(
         name="phantom_visual_mesh",

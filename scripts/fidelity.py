@@ -1,6 +1,11 @@
 """Fidelity of the fast sim presets against ``exact`` in MuJoCo C: head/wall-force deviation, outcomes, speed.
 
 python scripts/fidelity.py --steps 200 --seeds 0 --markdown docs/FIDELITY.md --json docs/fidelity.json
+
+With ``--wall``: the adversarial wall check instead (full push into the wall, ``mjxcath.fidelity.wall_check``):
+
+python scripts/fidelity.py --wall --presets nofluid_dt12 nofluid stiff_dt6 nofluid_stiff \\
+    --phantoms tube arch1 arch2 --steps 300 --seeds 0 --markdown /tmp/wall.md --json /tmp/wall.json
 """
 
 from __future__ import annotations
@@ -94,6 +99,72 @@ def to_markdown(result: dict, command: str, machine: str, seconds: float) -> str
     return "\n".join(lines) + "\n"
 
 
+def wall_markdown(result: dict, command: str, machine: str, seconds: float) -> str:
+    """The wall-check summary table (one row per preset) and its per-run failures, as Markdown."""
+    summ = result["summary"]
+    phantoms = ", ".join(dict.fromkeys(r["phantom"] for r in result["runs"]))
+    sequences = ", ".join(dict.fromkeys(r["sequence"] for r in result["runs"]))
+    steps = max(r["steps"] for r in result["runs"])
+    lines = [
+        f"Command: `{command}`  ",
+        f"Machine: {machine}; MuJoCo C `mj_step`, one thread, islands off; commit {_commit()}; {seconds:.0f} s.",
+        "",
+        f"Phantoms: {phantoms}; sequences ({steps} control steps each): {sequences}.",
+        "",
+        "| preset | dt x substeps | Newton (it, tol) | wall solref | runs through wall | steps through wall | "
+        "max depth through wall (mm) | runs / steps outside lumen (env metric) | wall force mean / p99 / max "
+        "(N) | solver it mean / max | ms per control step (C) | holds |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summ.items():
+        phys = result["physics"][name]
+        ref = phys["wall_solref"]
+        lines.append(
+            f"| `{name}` | {phys['timestep'] * 1e3:g} ms x {phys['substeps']} | {phys['iterations']}, "
+            f"{phys['tolerance']:g} | {'default' if ref is None else f'{ref[0] * 1e3:g} ms, {ref[1]:g}'} | "
+            f"{s['runs_wall']} / {s['runs']} | {s['steps_wall']} / {s['steps']} | {s['max_wall_depth_mm']:.2f} | "
+            f"{s['runs_outside']} / {s['steps_outside']} | {s['force_mean']:.1f} / {s['force_p99']:.0f} / "
+            f"{s['force_max']:.0f} | {s['niter_mean']:.1f} / {s['niter_max']} | "
+            f"{s['ms_per_control_step']:.2f} | {'yes' if s['holds'] else 'no'} |"
+        )
+    bad = [r for r in result["runs"] if r["steps_outside"] > 0]
+    if bad:
+        lines += ["", "Runs with the head outside the lumen:", ""]
+        lines += [
+            "| preset | phantom | sequence | steps outside (through wall) | max depth through wall (mm) |"
+        ]
+        lines += ["|---|---|---|---|---|"]
+        for r in bad:
+            lines.append(
+                f"| `{r['preset']}` | {r['phantom']} | {r['sequence']} | {r['steps_outside']} "
+                f"({r['steps_wall']}) | {r['max_wall_depth_mm']:.2f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main_wall(args: argparse.Namespace, command: str, machine: str) -> None:
+    """``--wall``: run ``mjxcath.fidelity.wall_check`` and write its tables."""
+    import dataclasses
+
+    from mjxcath.fidelity import make_wall_sequences, wall_check
+    from mjxcath.presets import get_sim_preset
+
+    t0 = time.perf_counter()
+    seqs = make_wall_sequences(args.steps, seeds=args.seeds)
+    result = wall_check(args.presets, args.phantoms, seqs, log=print)
+    result["physics"] = {p: dataclasses.asdict(get_sim_preset(p)[1]) for p in args.presets}
+    seconds = time.perf_counter() - t0
+    md = wall_markdown(result, command, machine, seconds)
+    print(md)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(md)
+    if args.json:
+        result.update(command=command, machine=machine, seconds=seconds)
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+
+
 def main() -> None:
     from mjxcath.fidelity import evaluate, make_sequences
     from mjxcath.presets import SIM_PRESETS
@@ -107,10 +178,14 @@ def main() -> None:
     ap.add_argument("--push", type=float, default=0.06, help="push action of the scripted sequences")
     ap.add_argument("--markdown", default=None, help="write the Markdown report here")
     ap.add_argument("--json", default=None, help="write the JSON result here")
+    ap.add_argument("--wall", action="store_true", help="run the adversarial wall check instead")
     args = ap.parse_args()
 
     command = "python scripts/fidelity.py " + " ".join(sys.argv[1:])
     machine = _machine()
+    if args.wall:
+        main_wall(args, command, machine)
+        return
     t0 = time.perf_counter()
     seqs = make_sequences(args.steps, seeds=args.seeds, push=args.push)
     result = evaluate(args.presets, args.phantoms, seqs, reference=args.reference, log=print)
