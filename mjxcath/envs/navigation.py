@@ -56,7 +56,7 @@ class NavConfig:
     physics: str = "cathsim"
     """Physics preset (``mjxcath.physics.PHYSICS_PRESETS``)."""
     sim: str | None = None
-    """Simulation preset (``mjxcath.presets.SIM_PRESETS``, e.g. ``exact`` or ``nofluid_dt12``): sets catheter and
+    """Simulation preset (``mjxcath.presets.SIM_PRESETS``, e.g. ``exact`` or the training default ``nofluid_stiff``): sets catheter and
     physics together and overrides ``catheter``/``physics``. See docs/FIDELITY.md."""
     impl: str | None = None
     """MJX implementation: ``"warp"``, ``"jax"``, or None to choose (warp on GPU; on CPU jax when it supports the
