@@ -16,10 +16,10 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 
+from _provenance import commit as provenance_commit  # noqa: E402
 from _xla_env import set_cpu_xla_flags  # noqa: E402
 
 
@@ -31,16 +31,7 @@ def _machine() -> str:
 
 
 def _commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
-        )
-        return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    return provenance_commit()
 
 
 def bench_mjx(args, batch: int) -> dict:

@@ -27,6 +27,7 @@ run() {  # run LIMIT_S NAME CMD...: time-limited job (cut to the stage deadline)
   echo "=== $name exit ${PIPESTATUS[0]} ($(date +%T))" | tee -a "$log"
   tail -n 25 "$OUT/$name.log" >> "$log"
 }
+export MJXCATH_COMMIT=${COMMIT:-unknown}
 echo "commit ${COMMIT:-unknown}; $(nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader)" | tee -a "$log"
 case "${1:-bench}" in
 bench)
