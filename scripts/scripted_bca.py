@@ -11,10 +11,12 @@ search reads the simulator state (it is a planner, not a policy); what is record
 per-control-step action sequence ``[push, rotate]`` in [-1, 1] that ``data.ctrl`` received, which is then
 replayed from reset.
 
-Usage: ``python scripts/scripted_bca.py --phantom arch1 --seed 1`` writes ``docs/scripted_bca_<phantom>.json``
-(actions, distances, settings) and ``docs/img/scripted_<phantom>.png`` (top view with the head path);
-``--replay-physics cathsim`` also replays the actions with the fluid preset; ``--replay-env FILE`` replays a
-recorded file in the jitted ``mjxcath.make("navigate", ...)`` env.
+Usage: ``python scripts/scripted_bca.py --phantom arch1 --seed 1`` (arch2: ``--phantom arch2 --seed 1
+--push-high 1.0 --decisions 60``) writes ``mjxcath/phantoms/data/reach_<phantom>_<target>.json`` (actions,
+distances, settings, replays with the ``--replay-sims`` presets) and ``docs/img/reach_<phantom>.png`` (top
+view with the head path); a plan is penalised once the head leaves the lumen (``--outside-penalty``);
+``--finish-decisions N`` goes on searching in the ``--finish-sim`` preset after the search reached the target;
+``--replay-env FILE`` replays a recorded file in the jitted ``mjxcath.make("navigate", ...)`` env.
 """
 
 from __future__ import annotations
@@ -55,10 +57,21 @@ class Args:
     """Macro-actions per plan."""
     decisions: int = 120
     """Maximal number of executed macro-actions."""
+    push_low: float = -0.4
+    """Lowest slider command of a random macro-action."""
+    push_high: float = 0.6
+    """Highest slider command of a random macro-action (the velocity actuator pushes with at most 5 x this, N,
+    when the wire stalls)."""
     lateral_weight: float = 2.0
     """Weight of the head's distance from the centerline in the cost."""
+    outside_penalty: float = 0.1
+    """Cost (m) added to a plan's macro-steps from the first control step on which the head is outside every
+    lumen tube (reaching the target through the wall does not count; 0: no check)."""
     success: float = 0.008
     """Success radius (m): the search stops once the head is this close to the target."""
+    extra_decisions: int = 0
+    """Macro-actions still planned and executed after the success radius is reached (the replays with other
+    presets, e.g. with fluid drag, lag behind the search's own model)."""
     sim: str = "nofluid"
     """Simulation preset of the search (``mjxcath.presets.SIM_PRESETS``)."""
     replay_sims: tuple[str, ...] = ("exact",)
@@ -66,6 +79,11 @@ class Args:
     decimals: int = 4
     """Actions are rounded to this many decimals before they are applied, so that the recorded sequence is
     exactly the executed one (the trajectory through the jams is sensitive to 1e-6 changes of the actions)."""
+    finish_sim: str = "exact"
+    """After the search has reached the target, replay its actions with this preset and, if that replay falls
+    short, go on searching in this preset's model for at most ``finish_decisions`` macro-actions."""
+    finish_decisions: int = 0
+    """Macro-actions of that finishing search (0: none; with fluid, ~60 s each on one core)."""
     json_out: str = "mjxcath/phantoms/data/reach_{phantom}_{target}.json"
     """Where the actions and results go."""
     png_out: str = "docs/img/reach_{phantom}.png"
@@ -153,21 +171,36 @@ def servo(sim: Sim, push: float, angle: float, decimals: int = 4) -> np.ndarray:
     return np.round(np.array([push, np.clip(rot, -1.0, 1.0)]), decimals)
 
 
-def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
-    """Random-shooting MPC from reset. Returns the executed actions (T, 2) and the best distance (m)."""
+def search(
+    sim: Sim, args: Args, prefix: np.ndarray | None = None, decisions: int | None = None
+) -> tuple[np.ndarray, float]:
+    """Random-shooting MPC from reset, after replaying the actions ``prefix`` (T0, 2) if given, for at most
+    ``decisions`` (default ``args.decisions``) macro-actions. Returns all executed actions (T, 2), prefix
+    included, and the best distance (m) reached with the head never outside the lumen."""
     m, d = sim.scene.model, sim.data
     mujoco.mj_resetData(m, d)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     saved = np.zeros(mujoco.mj_stateSize(m, spec))
     rng = np.random.default_rng(args.seed)
     actions: list[np.ndarray] = []
-    best, prev = np.inf, None
+    best, prev, n_out, extra_left = np.inf, None, 0, args.extra_decisions
+    for a in [] if prefix is None else prefix:
+        control_step(sim, a)
+        actions.append(a)
+        n_out += int(outside_lumen(sim, head(sim)))
+        if not n_out:
+            best = min(best, float(np.linalg.norm(head(sim) - sim.target)))
+    if best <= args.success:
+        return np.array(actions), best
     t0 = time.time()
-    for dec in range(args.decisions):
+    for dec in range(args.decisions if decisions is None else decisions):
         mujoco.mj_getState(m, d, saved, spec)
         q0 = float(d.qpos[sim.scene.rotator_qpos])
         plans = [
-            np.stack([rng.uniform(-0.4, 0.6, args.h), rng.uniform(-np.pi, np.pi, args.h)], axis=1)
+            np.stack(
+                [rng.uniform(args.push_low, args.push_high, args.h), rng.uniform(-np.pi, np.pi, args.h)],
+                axis=1,
+            )
             for _ in range(args.n)
         ]
         if prev is not None:  # warm start: the rest of the last plan, then hold still
@@ -176,10 +209,12 @@ def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
         for plan in plans:
             mujoco.mj_setState(m, d, saved, spec)
             costs = []
+            went_out = False  # once outside, every later macro-step of the plan carries the penalty
             for push, offset in plan:
                 for _ in range(args.k):
                     control_step(sim, servo(sim, push, q0 + offset, args.decimals))
-                costs.append(cost(sim, args.lateral_weight))
+                    went_out = went_out or (args.outside_penalty > 0 and outside_lumen(sim, head(sim)))
+                costs.append(cost(sim, args.lateral_weight) + args.outside_penalty * went_out)
             scores.append(min(costs) + 0.3 * costs[-1])
         prev = plans[int(np.argmin(scores))]
         mujoco.mj_setState(m, d, saved, spec)
@@ -187,12 +222,17 @@ def search(sim: Sim, args: Args) -> tuple[np.ndarray, float]:
             a = servo(sim, prev[0, 0], q0 + prev[0, 1], args.decimals)
             control_step(sim, a)
             actions.append(a)
-            best = min(best, float(np.linalg.norm(head(sim) - sim.target)))
+            n_out += int(outside_lumen(sim, head(sim)))
+            if not n_out:  # a target reached after the head left the lumen does not count
+                best = min(best, float(np.linalg.norm(head(sim) - sim.target)))
         if dec % 5 == 0:
             msg = {"decision": dec, "dist_mm": round(float(np.linalg.norm(head(sim) - sim.target)) * 1e3, 1)}
-            print(json.dumps({**msg, "best_mm": round(best * 1e3, 1), "s": round(time.time() - t0, 1)}))
+            msg |= {"best_mm": round(best * 1e3, 1), "outside_steps": n_out, "s": round(time.time() - t0, 1)}
+            print(json.dumps(msg))
         if best <= args.success:
-            break
+            if extra_left == 0:
+                break
+            extra_left -= 1
     return np.array(actions), best
 
 
@@ -273,6 +313,10 @@ def main(args: Args) -> None:
     sim = make_sim(args.phantom, args.target, args.sim)
     t0 = time.time()
     actions, best = search(sim, args)
+    if args.finish_sim and args.finish_decisions:  # continue the search in the finish preset's own model
+        actions, _ = search(
+            make_sim(args.phantom, args.target, args.finish_sim), args, actions, args.finish_decisions
+        )
     wall = time.time() - t0
     path, dist, links, _ = replay(sim, actions)
     control_dt = sim.scene.physics.control_dt
@@ -282,7 +326,15 @@ def main(args: Args) -> None:
         "sim": args.sim,
         "reset": "mj_resetData (straight wire, slider 0, no insertion noise); env: insertion_noise=0, key 0",
         "seed": args.seed,
-        "search": {"k": args.k, "n": args.n, "h": args.h, "lateral_weight": args.lateral_weight},
+        "search": {
+            "extra_decisions": args.extra_decisions,
+            "finish": [args.finish_sim, args.finish_decisions],
+            "k": args.k,
+            "n": args.n,
+            "h": args.h,
+            "push": [args.push_low, args.push_high],
+            "lateral_weight": args.lateral_weight,
+        },
         "search_wall_s": round(wall, 1),
         "control_dt": control_dt,
         "steps": len(actions),

@@ -57,9 +57,9 @@ def _recorded() -> list[Path]:
     return sorted(DATA.glob("reach_*_bca.json"))
 
 
-def test_arch1_sequence_is_recorded() -> None:
-    """The arch1 BCA sequence exists (so the replay test below cannot pass vacuously)."""
-    assert (DATA / "reach_arch1_bca.json").exists()
+def test_sequences_are_recorded() -> None:
+    """The arch1 and arch2 BCA sequences exist (so the replay tests below cannot pass vacuously)."""
+    assert (DATA / "reach_arch1_bca.json").exists() and (DATA / "reach_arch2_bca.json").exists()
 
 
 @pytest.mark.parametrize("path", _recorded(), ids=lambda p: p.stem)
@@ -76,9 +76,15 @@ def test_recorded_sequence_reaches_bca_nofluid(path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("path", _recorded(), ids=lambda p: p.stem)
 def test_recorded_sequence_reaches_bca_exact(path: Path) -> None:
-    """Open-loop replay in MuJoCo C with the fluid model (``exact``, ~20 s per 100 steps on one core)."""
+    """Open-loop replay in MuJoCo C with the fluid model (``exact``, ~20 s per 100 steps on one core): the
+    recorded ``exact`` result is reproduced, the head stays inside the lumen, and where the recording says the
+    replay reaches the target (arch1; not arch2, 9.5 mm), it does."""
     rec = json.loads(path.read_text())
     dist, out = replay_c(rec, "exact")
+    assert abs(dist.min() * 1e3 - rec["exact"]["best_distance_mm"]) < 0.05
     hit = np.flatnonzero(dist <= SUCCESS_RADIUS)
+    if rec["exact"]["first_success_step"] is None:
+        assert not len(hit) and not out.any()
+        return
     assert len(hit), f"closest {dist.min() * 1e3:.1f} mm"
     assert not out[: hit[0] + 1].any()

@@ -139,14 +139,21 @@ ARCH2 = dataclasses.replace(
     ArchParams(),
     arch_width=0.046,
     arch_height=0.028,
-    bca_at=142.0,
-    lcca_at=106.0,
-    lsa_at=62.0,
-    bca_angle=25.0,
+    bca_at=115.0,
+    lcca_at=92.0,
+    lsa_at=50.0,
+    bca_angle=60.0,
     lcca_angle=-15.0,
     lsa_angle=-50.0,
+    lcca_elevation=-20.0,
+    lsa_elevation=20.0,
 )
-"""Type-II arch: elongated arch, the BCA arises between the outer and inner curvature."""
+"""Type-II arch: elongated arch, the BCA arises between the outer and inner curvature (drop 14.4 mm, 1.11 LCCA
+diameters). Adjusted for reachability by the stiff CathSim wire (first layout: BCA at 142 deg tilted 25 deg,
+LCCA 106, LSA 62, all in plane, which ``scripts/scripted_bca.py`` could not reach): the BCA leaves nearer the
+arch top and more laterally (take-off ~60 deg from cranial), so its ostium lies where the wire, pivoting on the
+inner curvature, meets the outer wall; LCCA and LSA lean 20 deg out of the arch plane so the wire sliding along
+the outer wall in the plane passes their ostia (see docs/PHANTOMS.md)."""
 ARCH3 = dataclasses.replace(
     ArchParams(),
     arch_width=0.05,
