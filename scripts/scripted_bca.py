@@ -12,7 +12,7 @@ per-control-step action sequence ``[push, rotate]`` in [-1, 1] that ``data.ctrl`
 replayed from reset.
 
 Usage: ``python scripts/scripted_bca.py --phantom arch1 --seed 1`` (arch2: ``--phantom arch2 --seed 1
---push-high 1.0 --decisions 60``) writes ``mjxcath/phantoms/data/reach_<phantom>_<target>.json`` (actions,
+--push-high 1.0 --decisions 60 --finish-decisions 4``) writes ``mjxcath/phantoms/data/reach_<phantom>_<target>.json`` (actions,
 distances, settings, replays with the ``--replay-sims`` presets) and ``docs/img/reach_<phantom>.png`` (top
 view with the head path); a plan is penalised once the head leaves the lumen (``--outside-penalty``);
 ``--finish-decisions N`` goes on searching in the ``--finish-sim`` preset after the search reached the target;

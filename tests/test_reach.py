@@ -78,7 +78,7 @@ def test_recorded_sequence_reaches_bca_nofluid(path: Path) -> None:
 def test_recorded_sequence_reaches_bca_exact(path: Path) -> None:
     """Open-loop replay in MuJoCo C with the fluid model (``exact``, ~20 s per 100 steps on one core): the
     recorded ``exact`` result is reproduced, the head stays inside the lumen, and where the recording says the
-    replay reaches the target (arch1; not arch2, 9.5 mm), it does."""
+    replay reaches the target, it does."""
     rec = json.loads(path.read_text())
     dist, out = replay_c(rec, "exact")
     assert abs(dist.min() * 1e3 - rec["exact"]["best_distance_mm"]) < 0.05
