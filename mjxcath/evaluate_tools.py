@@ -11,10 +11,10 @@ Pipeline:
 
 Episode boundaries: step ``t`` belongs to an episode iff no ``done`` occurred before it (the terminal step
 counts). The env auto-resets on ``done``, so the data after a terminal step is the reset state: the head
-position, qpos and frame of the terminal step itself are not observable from the batched state, except the
-pixel observation (``info["final_obs"]``). The path length therefore sums the head's displacement over the
-episode's steps *before* the terminal step (at most one control step, <= ~8 mm at full push, is missing for
-episodes that end by success); episodes cut by ``max_steps`` lose nothing.
+position, qpos and frame of the terminal step itself are not in the batched data, only in ``info``: the pixel
+observation (``info["final_obs"]``) and the head position (``info["final_head"]``). With ``final_head`` (the
+navigation env) the path length sums the head's displacement over all of the episode's steps, the terminal one
+included; for an env without it, over the steps *before* the terminal step (``Trajectory.head_final`` False).
 """
 
 from __future__ import annotations
@@ -106,7 +106,8 @@ class Trajectory:
     """Host-side record of a batched rollout (E episodes, T recorded steps; step t is the t-th env.step).
 
     ``reward``/``done`` (E, T); ``metrics[k]`` (E, T) (the env's per-step metrics, computed before the
-    auto-reset); ``head`` (E, T, 3) head position after step t (the reset state where ``done``);
+    auto-reset); ``head`` (E, T, 3) head position after step t (pre-reset where ``done`` if ``head_final``,
+    else the reset state there);
     ``head0`` (E, 3) at reset; ``frames`` (E, T + 1, H, W, C) uint8 pixel obs (index 0: reset, t + 1: after
     step t, pre-reset) or None; ``qpos`` (E, T + 1, nq) (index 0: reset; the reset state after a terminal
     step) or None; ``mocap_pos`` (E, nmocap, 3) at reset or None; ``wall_s`` wall time of the loop (s).
@@ -121,6 +122,7 @@ class Trajectory:
     qpos: np.ndarray | None = None
     mocap_pos: np.ndarray | None = None
     wall_s: float = 0.0
+    head_final: bool = False
 
 
 def _pixels(obs: PyTree) -> jax.Array | None:
@@ -155,9 +157,11 @@ def rollout(
     scene = getattr(env, "scene", None)
     head_site = None if scene is None else int(scene.head_site)
 
-    def head_of(state: Any) -> jax.Array:
+    def head_of(state: Any, final: bool = False) -> jax.Array:
         if head_site is None:
             return jnp.zeros((e, 3), jnp.float32)
+        if final and "final_head" in state.info:  # the pre-reset head of a terminal step
+            return state.info["final_head"].astype(jnp.float32)
         return state.data.site_xpos[:, head_site].astype(jnp.float32)
 
     def body(state: Any, _: None) -> tuple[Any, dict[str, Any]]:
@@ -166,7 +170,7 @@ def rollout(
             "reward": nxt.reward,
             "done": nxt.done,
             "metrics": nxt.metrics,
-            "head": head_of(nxt),
+            "head": head_of(nxt, final=True),
         }
         if config.record_frames:
             px = _pixels(nxt.info.get("final_obs", nxt.obs))
@@ -217,6 +221,7 @@ def rollout(
         qpos=qpos,
         mocap_pos=mocap,
         wall_s=wall,
+        head_final=head_site is not None and "final_head" in init.info,
     )
 
 
@@ -260,7 +265,7 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     # head path: segments ending at steps that are in the episode and not terminal (terminal = reset state)
     pts = np.concatenate([traj.head0[:, None], traj.head], axis=1)
     seg = np.linalg.norm(np.diff(pts, axis=1), axis=-1)
-    path = (seg * (a & ~terminal)).sum(axis=1)
+    path = (seg * (a & (~terminal | traj.head_final))).sum(axis=1)
     nc = m.get("num_contacts", zeros)
     with_contact = a & (nc > 0)
     per_contact = np.where(with_contact, m.get("wall_force", zeros) / np.where(nc > 0, nc, 1.0), 0.0)

@@ -74,6 +74,15 @@ def test_autoreset_restores_initial_state(env, fns):
     # final_obs is the last observation of the ended episode (slider pushed in), not the reset one
     assert np.all(np.asarray(s.info["final_obs"])[:, 0] > 0.01)
     assert np.all(np.asarray(s.obs)[:, 0] == 0.0)
+    # final_head is the pushed-in head of the ended episode; the data holds the reset head
+    head = env.scene.head_site
+    pushed = np.linalg.norm(
+        np.asarray(s.info["final_head"]) - np.asarray(s0.data.site_xpos[:, head]), axis=-1
+    )
+    assert np.all(pushed > 0.005), pushed
+    np.testing.assert_allclose(
+        np.asarray(s0.info["final_head"]), np.asarray(s0.data.site_xpos[:, head]), atol=1e-6
+    )
 
 
 def test_nan_action_replaced_and_counted(env, fns):

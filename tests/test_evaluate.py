@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -70,6 +71,9 @@ def test_episode_metrics_hand_computed():
     np.testing.assert_array_equal(ep["ended"], [1, 0])
     assert ep["time_to_target"][0] == pytest.approx(3 * DT) and math.isnan(ep["time_to_target"][1])
     np.testing.assert_allclose(ep["path_length"], [1 + 2, 1 + 0 + 3 + 4])  # terminal (reset) segment excluded
+    # with the pre-reset head of the terminal step recorded (env info["final_head"]) its segment counts
+    final = episode_metrics(dataclasses.replace(_synthetic(), head_final=True), DT)
+    np.testing.assert_allclose(final["path_length"], [1 + 2 + np.linalg.norm([4, 3, 5]), 1 + 0 + 3 + 4])
     np.testing.assert_allclose(ep["wall_force"], [4.0, 0.0])
     assert ep["force_per_contact"][0] == pytest.approx(
         (2 / 1 + 6 / 3) / 2

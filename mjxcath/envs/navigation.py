@@ -230,6 +230,7 @@ class CatheterNavigation(Env):
             "truncation": zero,
             "terminated": zero,
             "final_obs": obs,
+            "final_head": d.site_xpos[self.scene.head_site].astype(jnp.float32),
         }
         if render_state is not None:
             info["render_state"] = render_state
@@ -280,6 +281,8 @@ class CatheterNavigation(Env):
             "truncation": f32(truncated),
             "terminated": f32(terminated),
             "final_obs": obs,
+            # head after this step, before any auto-reset (the last finite one if the step diverged)
+            "final_head": jnp.where(diverged, state.info["final_head"], head).astype(jnp.float32),
         }
         if render_state is not None:
             render_state = jnp.where(diverged, state.info["render_state"], render_state)
