@@ -29,10 +29,11 @@ from typing import Any
 
 from _xla_env import set_cpu_xla_flags  # noqa: E402
 
-CPU_NUM_ENVS = 8
-CPU_TOTAL_STEPS = 2048
-CPU_EVAL_MAX_STEPS = 200
-CPU_BATCH_SIZE = 128
+CPU_NUM_ENVS = 4
+CPU_TOTAL_STEPS = 512
+CPU_EVAL_MAX_STEPS = 100
+CPU_EVAL_EPISODES = 4
+CPU_BATCH_SIZE = 32
 RUN_ARGS_FILE = "run_args.json"
 PROBES = ("bandit", "pointmass", "imageprobe")
 
@@ -103,6 +104,8 @@ def _cpu_warmup(cfg: Any, total_steps: int) -> Any:
     # a 2000-step evaluation episode takes minutes on a CPU: evaluate shorter episodes in the CPU default run
     if "eval_max_steps" in names:
         changes["eval_max_steps"] = min(cfg.eval_max_steps, CPU_EVAL_MAX_STEPS)
+    if "eval_episodes" in names:
+        changes["eval_episodes"] = min(cfg.eval_episodes, CPU_EVAL_EPISODES)
     # CNN updates on 1024 images take seconds each on a CPU: smaller batches, and log often enough to see progress
     if "batch_size" in names:
         changes["batch_size"] = min(cfg.batch_size, CPU_BATCH_SIZE)
@@ -178,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"notice: no accelerator found; using --num-envs {num_envs} --total-steps "
                 f"{total_steps or 'default'} (with the CPU default step count: batch size <= {CPU_BATCH_SIZE}, "
-                f"evaluation episodes capped at {CPU_EVAL_MAX_STEPS} steps; pass --num-envs / --total-steps to override)"
+                f"{CPU_EVAL_EPISODES} evaluation episodes capped at {CPU_EVAL_MAX_STEPS} steps; pass --num-envs / --total-steps to override)"
             )
         cfg = _set_steps(cfg, num_envs, total_steps)
         env_kw = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.env_kw)}

@@ -54,23 +54,28 @@ def replay_c(rec: dict, sim: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _recorded() -> list[Path]:
-    return sorted(DATA.glob("reach_*_bca.json"))
+    return sorted(DATA.glob("reach_*_bca*.json"))
 
 
 def test_sequences_are_recorded() -> None:
-    """The arch1 and arch2 BCA sequences exist (so the replay tests below cannot pass vacuously)."""
-    assert (DATA / "reach_arch1_bca.json").exists() and (DATA / "reach_arch2_bca.json").exists()
+    """The arch1 and arch2 BCA sequences exist, planned in ``nofluid`` and in the training default
+    ``nofluid_stiff`` (so the replay tests below cannot pass vacuously)."""
+    for arch in ("arch1", "arch2"):
+        assert (DATA / f"reach_{arch}_bca.json").exists() and (
+            DATA / f"reach_{arch}_bca_nofluid_stiff.json"
+        ).exists()
 
 
 @pytest.mark.parametrize("path", _recorded(), ids=lambda p: p.stem)
-def test_recorded_sequence_reaches_bca_nofluid(path: Path) -> None:
-    """Open-loop replay in MuJoCo C (``nofluid``): within 8 mm of the BCA, head inside the lumen until then."""
+def test_recorded_sequence_reaches_bca(path: Path) -> None:
+    """Open-loop replay in MuJoCo C with the preset it was planned in (``rec["sim"]``): within 8 mm of the BCA,
+    head inside the lumen until then."""
     rec = json.loads(path.read_text())
-    dist, out = replay_c(rec, "nofluid")
+    dist, out = replay_c(rec, rec["sim"])
     hit = np.flatnonzero(dist <= SUCCESS_RADIUS)
     assert len(hit), f"closest {dist.min() * 1e3:.1f} mm"
     assert not out[: hit[0] + 1].any(), "head left the lumen before reaching the target"
-    assert abs(dist.min() * 1e3 - rec["nofluid"]["best_distance_mm"]) < 0.05  # the recorded result
+    assert abs(dist.min() * 1e3 - rec[rec["sim"]]["best_distance_mm"]) < 0.05  # the recorded result
 
 
 @pytest.mark.slow
