@@ -1,0 +1,150 @@
+"""Constant-action baselines: how often a fixed [push, rotate] command reaches the target (MuJoCo C).
+
+    python scripts/constant_baseline.py --phantoms arch1 arch2 --episodes 20 --max-steps 400 \
+        --out results/constant_baseline
+
+A learned policy's success rate means little if holding one action does as well, so every Table III row in
+docs/RESULTS.md is read against this. Each episode starts like the env's reset (straight wire, slider at 0, the
+insertion point displaced uniformly in a ball of ``insertion_noise``; seeded), then applies the same action every
+control step (``substeps`` physics steps) until the head is within ``delta`` of the target (success) or
+``max_steps`` steps have run. Reported per (phantom, action): success %, steps to the target over successes, the
+closest approach, and episodes whose head left the lumen (the env's ``head_outside_lumen`` test) before success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import mujoco
+import numpy as np
+
+import mjxcath.phantoms.arch  # noqa: F401  (registers the arches)
+from mjxcath.phantoms import get_phantom
+from mjxcath.presets import TRAINING_DEFAULT, get_sim_preset
+from mjxcath.scene import build_scene
+
+ACTIONS: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, -1.0), (1.0, 0.0), (0.5, 1.0), (0.5, -1.0))
+"""Default actions: full push with full rotation either way, full push alone, half push with rotation."""
+
+
+def outside_lumen(lumen: dict[str, np.ndarray], point: np.ndarray) -> bool:
+    """Whether ``point`` (3,) is outside every lumen segment tube (rows x, y, z, radius), as the env's metric."""
+    for c in lumen.values():
+        a, b, r = c[:-1, :3], c[1:, :3], 0.5 * (c[:-1, 3] + c[1:, 3])
+        ab = b - a
+        t = np.clip(np.sum((point - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
+        if np.any(np.linalg.norm(point - (a + t[:, None] * ab), axis=1) <= r):
+            return False
+    return True
+
+
+def ball_offset(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """A point uniform in the ball of ``radius`` (3,), as the env's insertion noise."""
+    v = rng.normal(size=3)
+    return radius * rng.uniform() ** (1.0 / 3.0) * v / max(np.linalg.norm(v), 1e-12)
+
+
+def run_constant(
+    phantom_name: str,
+    action: tuple[float, float],
+    episodes: int,
+    max_steps: int,
+    sim: str,
+    target: str = "bca",
+    delta: float = 0.008,
+    insertion_noise: float = 0.001,
+    seed: int = 0,
+) -> dict:
+    """Episodes of one constant action; returns the per-episode results and their summary."""
+    cath, phys = get_sim_preset(sim)
+    phantom = get_phantom(phantom_name)
+    sc = build_scene(cath, phantom, phys)
+    m = sc.model
+    tgt = m.site_pos[sc.target_sites[target]].copy()
+    rng = np.random.default_rng(seed)
+    d = mujoco.MjData(m)
+    mount0 = d.mocap_pos[sc.mount_mocap].copy()
+    rows = []
+    for _ in range(episodes):
+        mujoco.mj_resetData(m, d)
+        d.mocap_pos[sc.mount_mocap] = mount0 + ball_offset(rng, insertion_noise)
+        mujoco.mj_forward(m, d)
+        best, steps, crossed, success = np.inf, max_steps, False, False
+        for t in range(max_steps):
+            d.ctrl[:] = action
+            for _ in range(phys.substeps):
+                mujoco.mj_step(m, d)
+            head = d.site_xpos[sc.head_site]
+            dist = float(np.linalg.norm(head - tgt))
+            best = min(best, dist)
+            crossed |= outside_lumen(phantom.lumen, head)
+            if dist <= delta:
+                success, steps = True, t + 1
+                break
+        rows.append({"success": success, "steps": steps, "closest_mm": best * 1e3, "crossed": bool(crossed)})
+    succ = [r for r in rows if r["success"]]
+    return {
+        "phantom": phantom_name,
+        "action": list(action),
+        "sim": sim,
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "success_rate": 100.0 * len(succ) / episodes,
+        "steps_to_target": float(np.mean([r["steps"] for r in succ])) if succ else None,
+        "seconds_to_target": float(np.mean([r["steps"] for r in succ]) * phys.control_dt) if succ else None,
+        "closest_mm_median": float(np.median([r["closest_mm"] for r in rows])),
+        "episodes_crossing_wall": int(sum(r["crossed"] for r in rows)),
+        "per_episode": rows,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--phantoms", nargs="+", default=["arch1", "arch2"])
+    ap.add_argument(
+        "--sim", default=TRAINING_DEFAULT, help="simulation preset (default: the training default)"
+    )
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--max-steps", type=int, default=400)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None, help="write OUT.json and OUT.md")
+    a = ap.parse_args(argv)
+    if a.episodes < 1 or a.max_steps < 1:
+        ap.error("--episodes and --max-steps must be >= 1")
+    t0 = time.time()
+    results = []
+    for ph in a.phantoms:
+        for act in ACTIONS:
+            r = run_constant(ph, act, a.episodes, a.max_steps, a.sim, seed=a.seed)
+            results.append(r)
+            print(json.dumps({k: v for k, v in r.items() if k != "per_episode"}), flush=True)
+    lines = [
+        f"Constant actions, `{a.sim}`, {a.episodes} episodes each (1 mm insertion noise, seed {a.seed}), at most "
+        f"{a.max_steps} control steps; MuJoCo C.",
+        "",
+        "| arch | [push, rotate] | success % | time to target (s) | median closest (mm) | episodes crossing the wall |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        t = "-" if r["seconds_to_target"] is None else f"{r['seconds_to_target']:.2f}"
+        lines.append(
+            f"| {r['phantom']} | {r['action']} | {r['success_rate']:.0f} | {t} | {r['closest_mm_median']:.1f} | "
+            f"{r['episodes_crossing_wall']} |"
+        )
+    md = "\n".join(lines) + "\n"
+    print(md)
+    if a.out:
+        cmd = "python scripts/constant_baseline.py " + " ".join(
+            argv if argv is not None else __import__("sys").argv[1:]
+        )
+        with open(a.out + ".json", "w") as f:
+            json.dump({"command": cmd, "wall_s": time.time() - t0, "results": results}, f, indent=1)
+        with open(a.out + ".md", "w") as f:
+            f.write(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
