@@ -360,7 +360,7 @@ def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
     run = os.path.join(runs, "b")
     saved = json.load(open(os.path.join(run, "config.json")))
     assert saved["algo"] == "ddpg" and saved["config"]["actor_network"]["hidden"] == [8, 8]
-    assert saved["config"]["num_envs"] == 8 and latest_checkpoint(run) == 64  # CPU default: few envs
+    assert saved["config"]["num_envs"] == train_mjx.CPU_NUM_ENVS and latest_checkpoint(run) == 64  # CPU default
     for name in ("progress.csv", "policy.npz", "run_args.json", "tb"):
         assert os.path.exists(os.path.join(run, name)), name
     assert train_mjx.main(["--resume", run, "--no-progress-bar"]) == 0  # already complete: nothing to do
