@@ -21,23 +21,13 @@ import mujoco
 import numpy as np
 
 import mjxcath.phantoms.arch  # noqa: F401  (registers the arches)
+from mjxcath.fidelity import depth_outside_lumen, lumen_segments
 from mjxcath.phantoms import get_phantom
 from mjxcath.presets import TRAINING_DEFAULT, get_sim_preset
 from mjxcath.scene import build_scene
 
 ACTIONS: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, -1.0), (1.0, 0.0), (0.5, 1.0), (0.5, -1.0))
 """Default actions: full push with full rotation either way, full push alone, half push with rotation."""
-
-
-def outside_lumen(lumen: dict[str, np.ndarray], point: np.ndarray) -> bool:
-    """Whether ``point`` (3,) is outside every lumen segment tube (rows x, y, z, radius), as the env's metric."""
-    for c in lumen.values():
-        a, b, r = c[:-1, :3], c[1:, :3], 0.5 * (c[:-1, 3] + c[1:, 3])
-        ab = b - a
-        t = np.clip(np.sum((point - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
-        if np.any(np.linalg.norm(point - (a + t[:, None] * ab), axis=1) <= r):
-            return False
-    return True
 
 
 def ball_offset(rng: np.random.Generator, radius: float) -> np.ndarray:
@@ -63,6 +53,7 @@ def run_constant(
     sc = build_scene(cath, phantom, phys)
     m = sc.model
     tgt = m.site_pos[sc.target_sites[target]].copy()
+    segs, radii, _ = lumen_segments(phantom)  # the env's head_outside_lumen test: depth > 0
     rng = np.random.default_rng(seed)
     d = mujoco.MjData(m)
     mount0 = d.mocap_pos[sc.mount_mocap].copy()
@@ -79,7 +70,7 @@ def run_constant(
             head = d.site_xpos[sc.head_site]
             dist = float(np.linalg.norm(head - tgt))
             best = min(best, dist)
-            crossed |= outside_lumen(phantom.lumen, head)
+            crossed |= bool(depth_outside_lumen(head[None], segs, radii)[0][0] > 0)
             if dist <= delta:
                 success, steps = True, t + 1
                 break

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import mjxcath.phantoms.arch  # noqa: F401  (registers the arches)
+from mjxcath.fidelity import depth_outside_lumen, lumen_segments
 from mjxcath.phantoms import get_phantom
 from mjxcath.presets import get_sim_preset
 from mjxcath.scene import build_scene
@@ -17,17 +18,6 @@ from mjxcath.scene import build_scene
 DATA = Path(__file__).resolve().parents[1] / "mjxcath" / "phantoms" / "data"
 SUCCESS_RADIUS = 0.008
 """The paper's success radius (m)."""
-
-
-def _outside_lumen(lumen: dict[str, np.ndarray], point: np.ndarray) -> bool:
-    """Whether ``point`` (3,) lies outside every lumen tube (rows x, y, z, radius), as the env's metric."""
-    for c in lumen.values():
-        a, b, r = c[:-1, :3], c[1:, :3], 0.5 * (c[:-1, 3] + c[1:, 3])
-        ab = b - a
-        t = np.clip(np.sum((point - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
-        if np.any(np.linalg.norm(point - (a + t[:, None] * ab), axis=1) <= r):
-            return False
-    return True
 
 
 def replay_c(rec: dict, sim: str) -> tuple[np.ndarray, np.ndarray]:
@@ -42,6 +32,7 @@ def replay_c(rec: dict, sim: str) -> tuple[np.ndarray, np.ndarray]:
     d = mujoco.MjData(m)
     target = m.site_pos[sc.target_sites[rec["target"]]]
     actions = np.asarray(rec["actions"], float)
+    segs, radii, _ = lumen_segments(phantom)  # the env's head_outside_lumen test: depth > 0
     dist, out = np.zeros(len(actions)), np.zeros(len(actions), bool)
     for t, a in enumerate(actions):
         d.ctrl[:] = a
@@ -49,7 +40,7 @@ def replay_c(rec: dict, sim: str) -> tuple[np.ndarray, np.ndarray]:
             mujoco.mj_step(m, d)
         head = d.site_xpos[sc.head_site]
         dist[t] = np.linalg.norm(head - target)
-        out[t] = _outside_lumen(phantom.lumen, head)
+        out[t] = depth_outside_lumen(head[None], segs, radii)[0][0] > 0
     return dist, out
 
 
@@ -93,3 +84,24 @@ def test_recorded_sequence_reaches_bca_exact(path: Path) -> None:
         return
     assert len(hit), f"closest {dist.min() * 1e3:.1f} mm"
     assert not out[: hit[0] + 1].any()
+
+
+def test_constant_action_baseline() -> None:
+    """scripts/constant_baseline.py: the measured fact docs/RESULTS.md builds on (a constant full push with full
+    rotation reaches arch1's BCA in the training preset, well inside 2000 steps; full push alone does not)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import constant_baseline as cb
+
+    rng = np.random.default_rng(0)
+    offsets = np.array([cb.ball_offset(rng, 0.001) for _ in range(200)])
+    assert np.linalg.norm(offsets, axis=1).max() <= 0.001 and np.abs(offsets.mean(0)).max() < 2e-4
+    hit = cb.run_constant("arch1", (1.0, -1.0), episodes=1, max_steps=150, sim="nofluid_stiff")
+    assert (
+        hit["success_rate"] == 100.0
+        and 50 < hit["steps_to_target"] < 120
+        and hit["episodes_crossing_wall"] == 0
+    )
+    miss = cb.run_constant("arch1", (1.0, 0.0), episodes=1, max_steps=40, sim="nofluid_stiff")
+    assert miss["success_rate"] == 0.0 and miss["steps_to_target"] is None and miss["closest_mm_median"] > 30
