@@ -6,7 +6,7 @@ Each RUN_DIR needs ``progress.csv`` (the last row with ``eval/success_rate`` is 
 the trainer with ``eval_episodes`` deterministic episodes), ``config.json`` (``algo``, ``config``) and
 ``run_args.json`` (``phantom``, ``sim``). Runs with the same algo, phantom and preset are one table row; each
 column is the mean +- std over the row's seeds of the per-run value (itself a mean over that run's evaluation
-episodes). Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
+episodes); a row of one seed shows instead the std over that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
 over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
 target (s) over successful episodes; share of episodes whose head left the lumen (wall crossing; a success with a
 crossing is not a valid navigation); training wall-clock time (s, compile included). Writes OUT.md and OUT.json.
@@ -102,9 +102,11 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
             m, s, n = _mean_std(vals)
             row["per_seed"][name] = vals
             row[name] = {"mean": m, "std": s, "n": n}
-            cells.append(
-                "-" if n == 0 else f"{m:.{digits}f} ± {s:.{digits}f}" + ("" if n == len(rs) else f" ({n})")
-            )
+            if len(rs) == 1:  # one seed: the spread over that run's evaluation episodes, marked with "e"
+                s = rs[0]["eval"].get(key + "_std", math.nan) * scale
+                row[name]["episode_std"] = s
+            spread = "" if not math.isfinite(s) else f" ± {s:.{digits}f}" + ("ᵉ" if len(rs) == 1 else "")
+            cells.append("-" if n == 0 else f"{m:.{digits}f}{spread}" + ("" if n == len(rs) else f" ({n})"))
         lines.append("| " + " | ".join(cells) + " |")
         rows.append(row)
     return "\n".join(lines) + "\n", rows

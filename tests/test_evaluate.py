@@ -215,6 +215,8 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     assert row["algo"] == "ddpg" and row["seeds"] == [0, 1]
     np.testing.assert_allclose([row["success %"]["mean"], row["success %"]["std"]], [75.0, 25.0])
     assert row["reward"]["n"] == 0 and "75.0 ± 25.0" in md
+    md1, _ = table3.table([table3.read_run(a)])  # one seed, no per-episode std logged: the value alone
+    assert "| 50.0 |" in md1
     out = str(tmp_path / "t3")
     assert table3.main([a, b, c, "--out", out]) == 0
     assert json.load(open(out + ".json"))["rows"][0]["seeds"] == [0, 1]
