@@ -529,6 +529,19 @@ def train(
         if progress_fn is not None:
             progress_fn(it * cfg.steps_per_iteration, em)
 
+    exported = False
+
+    def export(ts: TrainState) -> None:
+        nonlocal exported
+        export_policy(
+            os.path.join(run_dir, "policy.npz"),
+            learner.nets.actor.config,
+            jax.device_get(learner.policy_params(ts)),
+            env.action_size,
+            _example_obs(env),
+        )
+        exported = True
+
     while it < total:
         # chunks end at every log/eval/checkpoint boundary (resumed runs take the same chunks)
         nxt = min(total, *(((it // k) + 1) * k for k in (log_k, eval_k, ckpt_k)))
@@ -541,18 +554,15 @@ def train(
         if it % eval_k == 0 or it == total:
             run_eval(ts, it)
         if ckpt is not None and (it % ckpt_k == 0 or it == total):
+            if it == total:  # the policy first: the final checkpoint (replay included) can take a while
+                export(ts)
             ckpt.save(it * cfg.steps_per_iteration, ts)
 
     params = jax.device_get(learner.policy_params(ts))
     if ckpt is not None:
         ckpt.close()
-        export_policy(
-            os.path.join(run_dir, "policy.npz"),
-            learner.nets.actor.config,
-            params,
-            env.action_size,
-            _example_obs(env),
-        )
+        if not exported:  # a resumed run that was already complete
+            export(ts)
     return params, metrics
 
 
