@@ -49,6 +49,9 @@ class PhysicsConfig:
     wall_solimp: tuple[float, float, float, float, float] | None = None
     """``solimp`` (dmin, dmax, width m, midpoint, power) of the catheter-wall contacts; None: MuJoCo's default
     (0.9, 0.95, 0.001, 0.5, 2)."""
+    eulerdamp: bool = True
+    """With ``integrator="euler"``: integrate joint damping implicitly (MuJoCo's default, which factorises
+    ``M + h D`` a second time per step); False sets ``mjDSBL_EULERDAMP`` (explicit damping, one factorisation)."""
     naconmax_per_env: int = 400
     """Contact capacity per env for ``impl="warp"`` (MJX sums it over all envs)."""
     njmax: int = 2000

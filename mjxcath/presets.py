@@ -128,6 +128,12 @@ SIM_PRESETS: dict[str, Callable[[], SimPreset]] = {
         cathsim(),
         _physics(timestep=0.006, substeps=2, iterations=10, tolerance=1e-6, wall_solref=(0.012, 1.0)),
     ),
+    # nofluid_stiff with the explicit Euler integrator and explicit joint damping: one factorisation of the mass
+    # matrix per physics step instead of two (on the GPU the two are 84 % of a nofluid_stiff step; docs/BENCHMARKS.md)
+    "stiff_euler": lambda: (
+        cathsim(),
+        _physics(wall_solref=(0.008, 1.0), integrator="euler", eulerdamp=False),
+    ),
     # 28 links (26 body + 2 tip) of ~6.1 mm, no fluid, 12 ms x 1, Newton 10 iterations
     "links28_dt12": lambda: (
         coarsen_catheter(cathsim(), 26, 2),

@@ -74,6 +74,8 @@ def build_scene(catheter: CatheterConfig, phantom: Phantom, physics: PhysicsConf
     o = spec.option
     o.timestep = physics.timestep
     o.integrator = _INTEGRATORS[physics.integrator]
+    if not physics.eulerdamp:
+        o.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     o.solver = _SOLVERS[physics.solver]
     o.iterations = physics.iterations
     o.ls_iterations = physics.ls_iterations

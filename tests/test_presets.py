@@ -107,3 +107,16 @@ def test_wall_force_is_sum_of_wall_normal_forces() -> None:
     expected = float(np.abs(d.efc_force[con.efc_address[wall]]).sum())
     assert fidelity.wall_force(m, d, mask) == pytest.approx(expected, rel=1e-9)
     assert expected > 0
+
+
+def test_stiff_euler_disables_implicit_damping() -> None:
+    from mjxcath.phantoms import get_phantom
+    from mjxcath.scene import build_scene
+
+    flag = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    cath, phys = get_sim_preset("stiff_euler")
+    m = build_scene(cath, get_phantom("tube"), phys).model
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER and m.opt.disableflags & flag
+    cath, phys = get_sim_preset("nofluid_stiff")
+    m = build_scene(cath, get_phantom("tube"), phys).model
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST and not m.opt.disableflags & flag
