@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 
@@ -31,13 +30,10 @@ def _machine() -> str:
 
 
 def _commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from _provenance import commit
+
+    return commit()
 
 
 def to_markdown(result: dict, command: str, machine: str, seconds: float) -> str:
