@@ -175,6 +175,10 @@ def main() -> None:
     ap.add_argument("--markdown", default=None, help="write the Markdown report here")
     ap.add_argument("--json", default=None, help="write the JSON result here")
     ap.add_argument("--wall", action="store_true", help="run the adversarial wall check instead")
+    ap.add_argument(
+        "--actions", default=None, help="npz of recorded policy actions (E, T, 2) to replay as well"
+    )
+    ap.add_argument("--policy-only", action="store_true", help="with --actions: only the recorded sequences")
     args = ap.parse_args()
 
     command = "python scripts/fidelity.py " + " ".join(sys.argv[1:])
@@ -184,6 +188,15 @@ def main() -> None:
         return
     t0 = time.perf_counter()
     seqs = make_sequences(args.steps, seeds=args.seeds, push=args.push)
+    if args.actions:  # recorded policy actions (scripts/record_policy_actions.py), replayed open-loop
+        import numpy as np
+
+        from mjxcath.fidelity import ActionSequence
+
+        rec = np.load(args.actions)
+        seqs += [ActionSequence(f"policy{e}", np.asarray(a, float)) for e, a in enumerate(rec["actions"])]
+        if args.policy_only:
+            seqs = seqs[-len(rec["actions"]) :]
     result = evaluate(args.presets, args.phantoms, seqs, reference=args.reference, log=print)
     seconds = time.perf_counter() - t0
     md = to_markdown(result, command, machine, seconds)
