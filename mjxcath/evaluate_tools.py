@@ -157,10 +157,10 @@ def rollout(
     scene = getattr(env, "scene", None)
     head_site = None if scene is None else int(scene.head_site)
 
-    def head_of(state: Any, final: bool = False) -> jax.Array:
+    def head_of(state: Any) -> jax.Array:
         if head_site is None:
             return jnp.zeros((e, 3), jnp.float32)
-        if final and "final_head" in state.info:  # the pre-reset head of a terminal step
+        if "final_head" in state.info:  # the pre-reset head of a terminal step
             return state.info["final_head"].astype(jnp.float32)
         return state.data.site_xpos[:, head_site].astype(jnp.float32)
 
@@ -170,7 +170,7 @@ def rollout(
             "reward": nxt.reward,
             "done": nxt.done,
             "metrics": nxt.metrics,
-            "head": head_of(nxt, final=True),
+            "head": head_of(nxt),
         }
         if config.record_frames:
             px = _pixels(nxt.info.get("final_obs", nxt.obs))

@@ -151,6 +151,13 @@ def main_wall(args: argparse.Namespace, command: str, machine: str) -> None:
     result["physics"] = {p: dataclasses.asdict(get_sim_preset(p)[1]) for p in args.presets}
     seconds = time.perf_counter() - t0
     md = wall_markdown(result, command, machine, seconds)
+    _write(args, md, result, command, machine, seconds)
+
+
+def _write(
+    args: argparse.Namespace, md: str, result: dict, command: str, machine: str, seconds: float
+) -> None:
+    """Print the report and write it to ``--markdown`` / ``--json`` (the JSON with command, machine, seconds)."""
     print(md)
     if args.markdown:
         with open(args.markdown, "w") as f:
@@ -180,6 +187,8 @@ def main() -> None:
     )
     ap.add_argument("--policy-only", action="store_true", help="with --actions: only the recorded sequences")
     args = ap.parse_args()
+    if args.policy_only and not args.actions:
+        ap.error("--policy-only needs --actions")
 
     command = "python scripts/fidelity.py " + " ".join(sys.argv[1:])
     machine = _machine()
@@ -187,7 +196,7 @@ def main() -> None:
         main_wall(args, command, machine)
         return
     t0 = time.perf_counter()
-    seqs = make_sequences(args.steps, seeds=args.seeds, push=args.push)
+    seqs = [] if args.policy_only else make_sequences(args.steps, seeds=args.seeds, push=args.push)
     if args.actions:  # recorded policy actions (scripts/record_policy_actions.py), replayed open-loop
         import numpy as np
 
@@ -195,19 +204,10 @@ def main() -> None:
 
         rec = np.load(args.actions)
         seqs += [ActionSequence(f"policy{e}", np.asarray(a, float)) for e, a in enumerate(rec["actions"])]
-        if args.policy_only:
-            seqs = seqs[-len(rec["actions"]) :]
     result = evaluate(args.presets, args.phantoms, seqs, reference=args.reference, log=print)
     seconds = time.perf_counter() - t0
     md = to_markdown(result, command, machine, seconds)
-    print(md)
-    if args.markdown:
-        with open(args.markdown, "w") as f:
-            f.write(md)
-    if args.json:
-        result.update(command=command, machine=machine, seconds=seconds)
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=1)
+    _write(args, md, result, command, machine, seconds)
 
 
 if __name__ == "__main__":

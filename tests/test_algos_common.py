@@ -233,8 +233,8 @@ def test_evaluation_with_known_policies() -> None:
     # a policy that never succeeds has no time to target
     away = lambda p, obs: -greedy(p, obs)
     m2 = make_evaluator(env, away, num_episodes=4, max_steps=10)(None, jax.random.PRNGKey(2))
-    if float(m2["eval/success_rate"]) == 0.0:
-        assert np.isnan(float(m2["eval/success_seconds"]))
+    assert float(m2["eval/success_rate"]) == 0.0  # key 2: no episode starts within the success radius
+    assert np.isnan(float(m2["eval/success_seconds"]))
 
 
 # ---- export / NumpyPolicy ----

@@ -493,26 +493,20 @@ def train(
     cfg = config
     ts = jax.jit(learner.init)(jax.random.PRNGKey(cfg.seed))
     num_devices = sharding.resolve_num_devices(cfg.num_devices)
-    jit_kw: dict[str, Any] = {}
-    if (
-        num_devices > 1 or cfg.mesh_always
-    ):  # data parallel: env axis split across devices, the rest replicated
-        mesh = sharding.make_mesh(num_devices)
-        shardings = sharding.train_state_shardings(ts, mesh, cfg.num_envs, DATA_PARALLEL_AXES)
-        ts = sharding.place(ts, shardings)
-        jit_kw = {"out_shardings": (shardings, sharding.replicated(mesh))}
+    # data parallel: env axis split across devices, the rest replicated (None: the plain single-device path)
+    ts, out_shardings = sharding.data_parallel(
+        ts, num_devices, cfg.num_envs, DATA_PARALLEL_AXES, always=cfg.mesh_always
+    )
     ckpt = None
     if run_dir is not None:
         save_config(run_dir, cfg, ALGO)
         ckpt = Checkpointer(run_dir, max_to_keep=cfg.checkpoints_to_keep)
         if resume and ckpt.latest_step() is not None:
             ts = ckpt.restore(ts)
-    # distinct buffers for every leaf (init shares arrays between params and targets), so donation works
-    ts = jax.jit(
-        lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t),
-        **({"out_shardings": jit_kw["out_shardings"][0]} if jit_kw else {}),
-    )(ts)
+    # init shares arrays between params and targets: give every leaf its own buffer, so donation works
+    ts = sharding.distinct_buffers(ts, out_shardings)
     evaluator = make_evaluator(eval_env or env, learner.policy_apply, cfg.eval_episodes, cfg.eval_max_steps)
+    jit_kw = {} if out_shardings is None else {"out_shardings": out_shardings}
     chunk_fn = jax.jit(learner.train_chunk, donate_argnums=0, **jit_kw)
 
     total = cfg.num_iterations
@@ -529,10 +523,9 @@ def train(
         if progress_fn is not None:
             progress_fn(it * cfg.steps_per_iteration, em)
 
-    exported = False
+    already_complete = it >= total  # a resumed run that had finished: no final chunk exports the policy
 
     def export(ts: TrainState) -> None:
-        nonlocal exported
         export_policy(
             os.path.join(run_dir, "policy.npz"),
             learner.nets.actor.config,
@@ -540,7 +533,6 @@ def train(
             env.action_size,
             _example_obs(env),
         )
-        exported = True
 
     while it < total:
         # chunks end at every log/eval/checkpoint boundary (resumed runs take the same chunks)
@@ -561,7 +553,7 @@ def train(
     params = jax.device_get(learner.policy_params(ts))
     if ckpt is not None:
         ckpt.close()
-        if not exported:  # a resumed run that was already complete
+        if already_complete:
             export(ts)
     return params, metrics
 

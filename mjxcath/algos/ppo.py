@@ -647,23 +647,18 @@ def train(
     networks = make_networks(env.observation_shape, env.action_size, config, example_obs)
     ts = init_train_state(env, networks, config, optimizer)
     num_devices = sharding.resolve_num_devices(config.num_devices)
-    out_shardings = None
-    if (
-        num_devices > 1 or config.mesh_always
-    ):  # data parallel: env axis split across devices, the rest replicated
-        mesh = sharding.make_mesh(num_devices)
-        shardings = sharding.train_state_shardings(ts, mesh, config.num_envs, DATA_PARALLEL_AXES)
-        ts = sharding.place(ts, shardings)
-        out_shardings = (shardings, sharding.replicated(mesh))
+    # data parallel: env axis split across devices, the rest replicated (None: the plain single-device path)
+    ts, out_shardings = sharding.data_parallel(
+        ts, num_devices, config.num_envs, DATA_PARALLEL_AXES, always=config.mesh_always
+    )
     checkpointer = None
     if run_dir is not None:
         checkpoint.save_config(run_dir, config, ALGO)
         checkpointer = checkpoint.Checkpointer(run_dir, max_to_keep=config.checkpoints_to_keep)
         if resume and checkpointer.latest_step() is not None:
             ts = checkpointer.restore(ts)
-    # distinct buffers for every leaf (init shares some zero arrays), so the state can be donated
-    copy_kw = {} if out_shardings is None else {"out_shardings": out_shardings[0]}
-    ts = jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t), **copy_kw)(ts)
+    # init shares some zero arrays: give every leaf its own buffer, so the state can be donated
+    ts = sharding.distinct_buffers(ts, out_shardings)
     step_fn = make_train_iteration(env, networks, config, optimizer, donate=True, out_shardings=out_shardings)
     evaluate = _make_evaluator(eval_env, networks, config)
     metrics: dict[str, float] = {}

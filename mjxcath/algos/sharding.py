@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -96,6 +97,30 @@ def train_state_shardings(state: PyTree, mesh: Mesh, num_envs: int, env_axes: Ma
     return state.replace(
         **{name: tree_shardings(getattr(state, name), mesh, num_envs, env_axes.get(name)) for name in names}
     )
+
+
+def data_parallel(
+    state: PyTree, num_devices: int, num_envs: int, env_axes: Mapping[str, int], *, always: bool = False
+) -> tuple[PyTree, tuple[PyTree, NamedSharding] | None]:
+    """Place a training state for data-parallel training on ``num_devices`` (already resolved) devices.
+
+    With more than one device (or ``always``, to run this path on one device) the env axes named in
+    ``env_axes`` are split across a 1-D mesh and the rest replicated. Returns ``(state, out_shardings)``:
+    ``out_shardings`` = ``(state shardings, replicated)`` for jitting a ``state -> (state, metrics)`` step, or
+    None (state unchanged) on the plain single-device path.
+    """
+    if num_devices <= 1 and not always:
+        return state, None
+    mesh = make_mesh(num_devices)
+    shardings = train_state_shardings(state, mesh, num_envs, env_axes)
+    return place(state, shardings), (shardings, replicated(mesh))
+
+
+def distinct_buffers(state: PyTree, out_shardings: tuple[PyTree, NamedSharding] | None) -> PyTree:
+    """A copy of ``state`` with a buffer of its own for every leaf (an init may share arrays between leaves),
+    so the state can be donated to a jitted step; kept on ``out_shardings``' placement when given."""
+    kw = {} if out_shardings is None else {"out_shardings": out_shardings[0]}
+    return jax.jit(lambda t: jax.tree.map(lambda x: x + jnp.zeros_like(x), t), **kw)(state)
 
 
 def place(tree: PyTree, shardings: PyTree) -> PyTree:
