@@ -95,10 +95,19 @@ class RolloutConfig:
     """Keep the pixel observations (the agent's view) of every step."""
     record_qpos: bool = False
     """Keep ``qpos`` of every step and ``mocap_pos`` at reset (for 3-D rendering with MuJoCo)."""
+    repeats: int = 1
+    """Copies of the ``num_episodes`` reset states in the batch (``repeats * num_episodes`` envs): copy k holds
+    policy k's episodes when several policies are evaluated at once (``combine_policies``), every policy
+    starting from the same states."""
 
     def __post_init__(self) -> None:
-        if self.num_episodes < 1 or self.max_steps < 1 or self.chunk < 1:
-            raise ValueError("RolloutConfig needs num_episodes, max_steps and chunk >= 1")
+        if min(self.num_episodes, self.max_steps, self.chunk, self.repeats) < 1:
+            raise ValueError("RolloutConfig needs num_episodes, max_steps, chunk and repeats >= 1")
+
+    @property
+    def batch(self) -> int:
+        """Envs in the batch: ``repeats * num_episodes``."""
+        return self.repeats * self.num_episodes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +134,40 @@ class Trajectory:
     head_final: bool = False
 
 
+def combine_policies(
+    policies: list[tuple[PolicyApply, PyTree]], num_episodes: int
+) -> tuple[PolicyApply, PyTree]:
+    """One ``(policy_apply, params)`` for a batch of ``len(policies) * num_episodes`` envs: policy k acts in envs
+    ``[k * num_episodes, (k + 1) * num_episodes)`` (any mix of architectures; each is applied to its slice)."""
+    applies = [a for a, _ in policies]
+
+    def apply_all(params: list[PyTree], obs: PyTree) -> jax.Array:
+        outs = []
+        for k, (apply_k, p) in enumerate(zip(applies, params, strict=True)):
+            sl = jax.tree.map(lambda x, k=k: x[k * num_episodes : (k + 1) * num_episodes], obs)
+            outs.append(apply_k(p, sl))
+        return jnp.concatenate(outs, axis=0)
+
+    return apply_all, [p for _, p in policies]
+
+
+def select_episodes(traj: Trajectory, start: int, stop: int) -> Trajectory:
+    """The episodes ``[start, stop)`` of a batched trajectory (e.g. one policy's copy, see ``repeats``)."""
+    sl = slice(start, stop)
+    pick = lambda x: None if x is None else x[sl]  # noqa: E731
+    return dataclasses.replace(
+        traj,
+        reward=traj.reward[sl],
+        done=traj.done[sl],
+        metrics={k: v[sl] for k, v in traj.metrics.items()},
+        head=traj.head[sl],
+        head0=traj.head0[sl],
+        frames=pick(traj.frames),
+        qpos=pick(traj.qpos),
+        mocap_pos=pick(traj.mocap_pos),
+    )
+
+
 def _pixels(obs: PyTree) -> jax.Array | None:
     """The pixel leaf of an observation (array with uint8 dtype, or the ``pixels`` key of a dict)."""
     if isinstance(obs, dict):
@@ -141,7 +184,7 @@ def rollout(
     config: RolloutConfig = RolloutConfig(),
     progress: Callable[[int, int, float], None] | None = None,
 ) -> Trajectory:
-    """Run ``config.num_episodes`` deterministic episodes in one batch and record them.
+    """Run ``config.num_episodes`` deterministic episodes (times ``config.repeats``) in one batch and record them.
 
     Args:
       env: an mjxcath env (``reset``/``step`` contract; ``data.site_xpos`` and ``scene.head_site`` for the
@@ -151,9 +194,10 @@ def rollout(
       config: episodes, step limit, seed, what to record.
       progress: optional ``progress(steps_done, episodes_running, elapsed_s)`` called after every chunk.
     Returns:
-      the ``Trajectory`` (T = steps run, a multiple of ``chunk`` cut to ``max_steps``).
+      the ``Trajectory`` of ``config.batch`` episodes (T = steps run, a multiple of ``chunk`` cut to
+      ``max_steps``; the loop runs until every episode of the batch has ended).
     """
-    e = config.num_episodes
+    e = config.batch
     scene = getattr(env, "scene", None)
     head_site = None if scene is None else int(scene.head_site)
 
@@ -180,7 +224,13 @@ def rollout(
             out["qpos"] = nxt.data.qpos
         return nxt, out
 
-    reset = jax.jit(lambda k: batched_reset(env, k, e))
+    def reset_fn(key: jax.Array) -> Any:
+        state = batched_reset(env, key, config.num_episodes)
+        if config.repeats == 1:
+            return state
+        return jax.tree.map(lambda x: jnp.concatenate([x] * config.repeats, axis=0), state)
+
+    reset = jax.jit(reset_fn)
     chunk = jax.jit(lambda s: jax.lax.scan(body, s, None, length=config.chunk))
     t0 = time.time()
     state = reset(jax.random.PRNGKey(config.seed))
@@ -243,7 +293,8 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     N; NaN if none), ``max_force`` (max over steps of ``max_contact_force``, N), ``force_proxy`` (mean) and
     ``force_proxy_max``, ``num_contacts`` (mean), ``path_length`` (m, head displacement summed over the steps
     before the terminal one, see the module docstring), ``final_distance`` and ``min_distance`` (m),
-    ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1).
+    ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1), ``outside_lumen`` (0/1: the
+    ``head_outside_lumen`` metric > 0.5 on some step: the wire went through the vessel wall).
     """
     a = active_mask(traj.done)
     af = a.astype(np.float64)
@@ -290,6 +341,9 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
         "min_distance": np.where(a, dist, np.inf).min(axis=1),
         "overflow_steps": (af * m.get("contact_overflow", zeros)).sum(axis=1),
         "diverged": (np.where(a, m.get("diverged", zeros), 0.0) > 0.5).any(axis=1).astype(np.float64),
+        "outside_lumen": (np.where(a, m.get("head_outside_lumen", zeros), 0.0) > 0.5)
+        .any(axis=1)
+        .astype(np.float64),
     }
 
 
@@ -322,14 +376,16 @@ def markdown_table(rows: list[tuple[str, str, dict[str, Any]]]) -> str:
     columns. ``rows``: ``(arch, algo, summary)`` with ``summary`` from ``summarize``."""
     head = (
         "| arch | algo | episodes | reward | mean force (N) | mean force per contact (N) | max force (N) | "
-        "force proxy | success % | time (s) | path length (m) |"
+        "force proxy | success % | time (s) | path length (m) | crossed the wall % |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 12]
     for arch, algo, s in rows:
         lines.append(
             f"| {arch} | {algo} | {s['episodes']} | {_fmt(s['reward'], 3)} | {_fmt(s['wall_force'], 3)} | "
             f"{_fmt(s['force_per_contact'], 3)} | {_fmt(s['max_force'], 3)} | {_fmt(s['force_proxy'], 3)} | "
-            f"{s['success_rate']:.0f} | {_fmt(s['time_to_target'], 3)} | {_fmt(s['path_length'], 3)} |"
+            f"{s['success_rate']:.0f} | {_fmt(s['time_to_target'], 3)} | {_fmt(s['path_length'], 3)} | "
+            + ("n/a" if "outside_lumen" not in s else f"{100 * s['outside_lumen']['mean']:.0f}")
+            + " |"
         )
     return "\n".join(lines)
 

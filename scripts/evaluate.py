@@ -36,7 +36,12 @@ ARCH_NAMES = {"arch1": "I", "arch2": "II"}
 def parser() -> argparse.ArgumentParser:
     """Command-line options."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("source", help="run directory (run_args.json + policy.npz) or a policy.npz file")
+    p.add_argument(
+        "source",
+        nargs="+",
+        help="run directory (run_args.json + policy.npz) or a policy.npz file; several sources of one env are "
+        "evaluated in one batch (policy k in its own copy of the same --episodes reset states)",
+    )
     p.add_argument("--episodes", type=int, default=10, help="episodes, run in parallel (paper: 10)")
     p.add_argument(
         "--max-steps", type=int, default=None, help="step limit (default: the env's max_episode_steps)"
@@ -52,7 +57,12 @@ def parser() -> argparse.ArgumentParser:
         "--env-kw", default="{}", help="extra env fields as JSON (override run_args.json's env_kw)"
     )
     p.add_argument("--algo", default=None, help="algo label (default: config.json's algo, else 'policy')")
-    p.add_argument("--out", default=None, help="output prefix for .json/.md (default SOURCE_DIR/eval)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output prefix for .json/.md (default SOURCE_DIR/eval; with several sources OUT_<name> each, and "
+        "OUT.md with all rows)",
+    )
     p.add_argument("--media", default=None, help="prefix of filmstrip/GIF/3-D pictures (records frames)")
     p.add_argument("--strip-frames", type=int, default=6, help="frames per filmstrip")
     p.add_argument("--gif-frames", type=int, default=120, help="frames at most in a GIF (subsampled)")
@@ -74,11 +84,11 @@ def _git_commit() -> str:
         return "unknown"
 
 
-def resolve(args: argparse.Namespace) -> tuple[dict[str, Any], str, str, str | None]:
+def resolve(args: argparse.Namespace, source: str) -> tuple[dict[str, Any], str, str, str | None]:
     """``(run_args, policy_path, algo, run_dir)`` from a run dir or a policy.npz plus env flags."""
     env_kw = json.loads(args.env_kw)
-    if os.path.isdir(args.source):
-        run_dir = args.source.rstrip("/")
+    if os.path.isdir(source):
+        run_dir = source.rstrip("/")
         with open(os.path.join(run_dir, "run_args.json")) as f:
             run_args = json.load(f)
         run_args["env_kw"] = {**run_args.get("env_kw", {}), **env_kw}
@@ -97,7 +107,7 @@ def resolve(args: argparse.Namespace) -> tuple[dict[str, Any], str, str, str | N
         "obs_type": args.obs_type,
         "env_kw": env_kw,
     }
-    return run_args, args.source, args.algo or "policy", None
+    return run_args, source, args.algo or "policy", None
 
 
 def training_eval(run_dir: str | None) -> dict[str, float] | None:
@@ -171,6 +181,12 @@ def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: argp
     return written
 
 
+def source_label(source: str, run_dir: str | None) -> str:
+    """A short name of a source for output files: the run directory's name, else the policy file's stem."""
+    base = os.path.basename(run_dir) if run_dir else os.path.splitext(os.path.basename(source.rstrip("/")))[0]
+    return base or "policy"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Evaluate, print the table, write JSON/Markdown (and pictures)."""
     argv = sys.argv[1:] if argv is None else argv
@@ -180,15 +196,33 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
     import jax
-    import numpy as np
     from train_mjx import build_env
 
     from mjxcath import evaluate_tools as et
 
-    run_args, policy_path, algo, run_dir = resolve(args)
+    sources = [resolve(args, src) for src in args.source]
+    run_args = sources[0][0]
+    for (other, _, _, _), src in zip(sources[1:], args.source[1:], strict=True):
+        if other != run_args:
+            raise SystemExit(
+                f"evaluate.py: sources evaluated together must share one env; {src} has {other}, "
+                f"{args.source[0]} has {run_args}: evaluate them in separate calls"
+            )
+    k = len(sources)
+    if k > 1 and (args.media or args.save_traj):
+        raise SystemExit(
+            "evaluate.py: --media / --save-traj take one source (frames of every episode are kept)"
+        )
+    labels = [source_label(src, rd) for src, (_, _, _, rd) in zip(args.source, sources, strict=True)]
+    if len(set(labels)) < k and args.out:
+        labels = [f"{i}_{lab}" for i, lab in enumerate(labels)]
     t_start = time.time()
-    env = build_env(run_args, args.episodes)
-    policy_apply, params, meta = et.load_policy(policy_path)
+    env = build_env(run_args, k * args.episodes)
+    loaded = [et.load_policy(path) for _, path, _, _ in sources]
+    if k == 1:
+        policy_apply, params, _ = loaded[0]
+    else:
+        policy_apply, params = et.combine_policies([(a, p) for a, p, _ in loaded], args.episodes)
     max_steps = args.max_steps or int(getattr(getattr(env, "config", None), "max_episode_steps", 2000))
     cfg = et.RolloutConfig(
         num_episodes=args.episodes,
@@ -197,19 +231,92 @@ def main(argv: list[str] | None = None) -> int:
         chunk=min(args.chunk, max_steps),
         record_frames=args.media is not None,
         record_qpos=args.media is not None and not args.no_3d and hasattr(env, "mj_model"),
+        repeats=k,
     )
     print(
-        f"env {run_args} impl={getattr(env, 'impl', '?')} dt={env.dt}; {args.episodes} episodes x <= {max_steps}"
+        f"env {run_args} impl={getattr(env, 'impl', '?')} dt={env.dt}; {k} polic{'y' if k == 1 else 'ies'} x "
+        f"{args.episodes} episodes x <= {max_steps} steps, one batch of {cfg.batch}"
     )
 
     def progress(steps: int, running: int, elapsed: float) -> None:
         print(f"  step {steps}/{max_steps}: {running} episodes running, {elapsed:.0f} s", flush=True)
 
-    traj = et.rollout(env, policy_apply, params, cfg, progress=progress)
-    ep = et.episode_metrics(traj, float(env.dt))
-    summary = et.summarize(ep)
+    traj_all = et.rollout(env, policy_apply, params, cfg, progress=progress)
+    wall = time.time() - t_start
+    command = "python scripts/evaluate.py " + " ".join(shlex.quote(a) for a in argv)
     arch = ARCH_NAMES.get(run_args.get("phantom", ""), run_args.get("phantom", "?"))
-    table = et.markdown_table([(arch, algo.upper(), summary)])
+    rows = []
+    for i, (_, policy_path, algo, run_dir) in enumerate(sources):
+        n = args.episodes
+        traj = traj_all if k == 1 else et.select_episodes(traj_all, i * n, (i + 1) * n)
+        ep = et.episode_metrics(traj, float(env.dt))
+        summary = et.summarize(ep)
+        rows.append((arch, algo.upper(), summary))
+        if k == 1:
+            out = args.out
+        else:
+            out = f"{args.out}_{labels[i]}" if args.out else None
+        out = out or os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval")
+        write_result(
+            args,
+            env,
+            traj,
+            ep,
+            summary,
+            et.markdown_table([rows[-1]]),
+            out,
+            {
+                "command": command,
+                "commit": _git_commit(),
+                "device": str(jax.devices()[0]),
+                "impl": getattr(env, "impl", None),
+                "run_args": run_args,
+                "policy": policy_path,
+                "algo": algo,
+                "dt": float(env.dt),
+                "max_steps": max_steps,
+                "episodes": n,
+                "seed": args.seed,
+                "batch": cfg.batch,
+                "batched_with": [src for src in args.source if k > 1],
+                "rollout_wall_s": traj_all.wall_s,
+                "wall_s": wall,
+            },
+            run_dir,
+        )
+        print(
+            f"{labels[i]}: success",
+            ep["success"].astype(int).tolist(),
+            "lengths",
+            ep["length"].astype(int).tolist(),
+        )
+    table = et.markdown_table(rows)
+    if k > 1 and args.out:
+        with open(args.out + ".md", "w") as f:
+            body = "\n".join(f"- row {i + 1}: `{src}`" for i, src in enumerate(args.source))
+            f.write(f"{table}\n\n{body}\n\nCommand: `{command}`; {wall:.0f} s wall time for the batch.\n")
+    print(table)
+    print(f"evaluated {k} source(s) in {wall:.0f} s ({traj_all.wall_s:.0f} s of rollout, compile included)")
+    return 0
+
+
+def write_result(
+    args: argparse.Namespace,
+    env: Any,
+    traj: Any,
+    ep: dict[str, Any],
+    summary: dict[str, Any],
+    table: str,
+    out: str,
+    header: dict[str, Any],
+    run_dir: str | None,
+) -> None:
+    """``OUT.json`` (per-episode numbers, summary, command) and ``OUT.md`` (Table III layout) of one source,
+    plus its pictures with ``--media``."""
+    import numpy as np
+
+    from mjxcath import evaluate_tools as et
+
     if args.save_traj:
         picked = et.pick_episodes(ep)
         arrays = {
@@ -227,13 +334,17 @@ def main(argv: list[str] | None = None) -> int:
             args.save_traj, dt=env.dt, **arrays, **{f"index_{n}": i for n, i in picked.items()}
         )
     media = write_media(args.media, env, traj, ep, args) if args.media else []
-    wall = time.time() - t_start
-    command = "python scripts/evaluate.py " + " ".join(shlex.quote(a) for a in argv)
+    max_steps = header["max_steps"]
     unfinished = int((ep["ended"] == 0).sum())
     notes = [
-        f"{args.episodes} episodes, seeds split from PRNGKey({args.seed}), deterministic policy, at most "
+        f"{header['episodes']} episodes, seeds split from PRNGKey({args.seed}), deterministic policy, at most "
         f"{max_steps} control steps of {env.dt} s",
     ]
+    if header["batched_with"]:
+        notes.append(
+            f"evaluated in one batch of {header['batch']} envs with {len(header['batched_with'])} policies, each "
+            "from the same reset states"
+        )
     if max_steps < int(getattr(getattr(env, "config", None), "max_episode_steps", max_steps)):
         notes.append(f"--max-steps {max_steps} is SHORTER than the env's episode limit (paper: 2000 steps)")
     if unfinished:
@@ -241,44 +352,32 @@ def main(argv: list[str] | None = None) -> int:
     if ep["overflow_steps"].sum() > 0:
         notes.append(f"contact/constraint capacity overflowed on {int(ep['overflow_steps'].sum())} step(s)")
     result = {
-        "command": command,
-        "commit": _git_commit(),
-        "device": str(jax.devices()[0]),
-        "impl": getattr(env, "impl", None),
-        "run_args": run_args,
-        "policy": policy_path,
-        "algo": algo,
-        "dt": float(env.dt),
-        "max_steps": max_steps,
-        "episodes": args.episodes,
-        "seed": args.seed,
-        "rollout_wall_s": traj.wall_s,
-        "wall_s": wall,
+        **header,
         "summary": summary,
         "per_episode": {k: v.tolist() for k, v in ep.items()},
         "training_eval": training_eval(run_dir),
         "media": media,
         "notes": notes,
     }
-    out = args.out or os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out + ".json", "w") as f:
         json.dump(et.finite_or_none(result), f, indent=1)
     md = [
-        f"# Evaluation of `{policy_path}`",
+        f"# Evaluation of `{header['policy']}`",
         "",
         table,
         "",
-        f"Command: `{command}`  ",
-        f"Commit {result['commit']}, device {result['device']}, MJX impl {result['impl']}; wall time {wall:.0f} s "
-        f"({traj.wall_s:.0f} s of rollout, compile included).",
+        f"Command: `{header['command']}`  ",
+        f"Commit {header['commit']}, device {header['device']}, MJX impl {header['impl']}; wall time "
+        f"{header['wall_s']:.0f} s ({header['rollout_wall_s']:.0f} s of rollout, compile included).",
         "",
         *[f"- {n}" for n in notes],
         "- reward: sum over the episode; mean force: the env's `wall_force` (sum of the catheter-wall contact "
         "forces, N) averaged over the episode's steps; mean force per contact: wall_force / num_contacts averaged "
         "over steps with contacts; max force: per-episode maximum of `max_contact_force`; force proxy: CathSim's "
         "`force_proxy` (episode mean); time: steps x dt over successful episodes; path length: head displacement "
-        "summed over the steps before the terminal one. All mean ± std over episodes.",
+        "summed over the steps before the terminal one; crossed the wall: episodes whose head left the lumen at "
+        "some step. All mean ± std over episodes.",
     ]
     if result["training_eval"]:
         te = result["training_eval"]
@@ -292,15 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         md += ["", "Pictures:", *[f"- `{m}`" for m in media]]
     with open(out + ".md", "w") as f:
         f.write("\n".join(md) + "\n")
-    print(table)
-    print(
-        "per-episode success",
-        ep["success"].astype(int).tolist(),
-        "lengths",
-        ep["length"].astype(int).tolist(),
-    )
-    print(f"wrote {out}.json, {out}.md" + (f", {len(media)} pictures" if media else "") + f" in {wall:.0f} s")
-    return 0
+    print(f"wrote {out}.json, {out}.md" + (f", {len(media)} pictures" if media else ""))
 
 
 if __name__ == "__main__":

@@ -2,10 +2,16 @@
 # The GPU runs behind docs/BENCHMARKS.md and docs/RESULTS.md, one stage per device call (each < 10 minutes).
 #   bash scripts/gpu_suite.sh bench    # throughput on arch1: presets x batch sizes, pixels, CPU baselines; profile
 #   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another
+#   bash scripts/gpu_suite.sh eval     # per phantom, every run in runs/ with a policy.npz evaluated in ONE batch
+#                                      # (evaluate.py, EVAL_EPISODES each); MEDIA=auto|RUN: pictures of a run
+#   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
 # Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
 # this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit), SIMS (bench
 # presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
-# STEPS (env steps per run, default 600000), EVAL_EPISODES (default 100), EXTRA (more train_mjx.py flags).
+# STEPS (env steps per run, default 600000), EVAL_EPISODES (default 100; 0 = train without evaluating, then run
+# `eval`: one batch for all runs of a phantom costs about what one run's own evaluation does, since a
+# 2000-step evaluation is latency-bound), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
+# files to $OUT; they stay in runs/ on the machine for `eval` otherwise).
 # Each job is logged to $OUT/<name>.log, the stage's summary to $OUT/log; a failing or cut job is logged and the
 # stage goes on. XLA's persistent compilation cache (/tmp/jaxcache) lets later runs of one stage skip most of the
 # compile time of the first; MuJoCo Warp caches its kernels on disk as well.
@@ -54,9 +60,43 @@ train)
       # what came back of this run so far (policy.npz is ~20 MB: split under the 16 MiB-per-file limit)
       mkdir -p "$OUT/runs/$name"
       cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
-      [ -f "runs/$name/policy.npz" ] && split -b 15M -d "runs/$name/policy.npz" "$OUT/runs/$name/policy.npz.part"
+      [ -n "${FETCH_POLICIES:-}" ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
     done
   done
+  ;;
+eval)
+  export MUJOCO_GL=${MUJOCO_GL:-egl}
+  for phantom in ${PHANTOMS:-arch2 arch1}; do
+    srcs=()
+    for d in runs/*_"${phantom}"_bca_s*; do [ -f "$d/policy.npz" ] && srcs+=("$d"); done
+    [ ${#srcs[@]} -eq 0 ] && { echo "=== no policies for $phantom" | tee -a "$log"; continue; }
+    run "${RUN_LIMIT:-400}" "eval_$phantom" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_EPISODES:-100}" --out "$OUT/eval_$phantom"
+    for d in "${srcs[@]}"; do
+      n=$(basename "$d"); mkdir -p "$OUT/runs/$n"
+      [ -f "$OUT/eval_${phantom}_$n.json" ] && cp "$OUT/eval_${phantom}_$n.json" "$OUT/runs/$n/eval.json" && cp "$OUT/eval_${phantom}_$n.md" "$OUT/runs/$n/eval.md"
+      cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
+    done
+  done
+  media=${MEDIA:-}
+  if [ "$media" = auto ]; then  # the run with the highest success rate in this stage's evaluations
+    media=$(python - "$OUT" <<'PY'
+import glob, json, os, sys
+best = max(((json.load(open(p))["summary"]["success_rate"], os.path.basename(os.path.dirname(p)))
+            for p in glob.glob(os.path.join(sys.argv[1], "runs", "*", "eval.json"))), default=(0, ""))
+print(best[1])
+PY
+)
+  fi
+  if [ -n "$media" ] && [ -f "runs/$media/policy.npz" ]; then
+    mkdir -p "$OUT/img"
+    run "${RUN_LIMIT:-400}" "media_$media" python scripts/evaluate.py "runs/$media" --episodes "${MEDIA_EPISODES:-30}" --out "$OUT/img/${media}_media_eval" --media "$OUT/img/$media"
+  fi
+  ;;
+pack)
+  files=$(cd "$OUT" && ls -A | grep -vx log)
+  if [ -n "$files" ]; then
+    (cd "$OUT" && tar czf /tmp/pack.tgz $files && rm -rf $files) && split -b 15M -d /tmp/pack.tgz "$OUT/pack.tgz.part" && rm -f /tmp/pack.tgz
+  fi
   ;;
 esac
 ls -la "$OUT" >> "$log"

@@ -3,7 +3,8 @@
     python scripts/table3.py results/gpu2/runs/* --out results/gpu2/table3
 
 Each RUN_DIR needs ``progress.csv`` (the last row with ``eval/success_rate`` is the run's final evaluation, made by
-the trainer with ``eval_episodes`` deterministic episodes), ``config.json`` (``algo``, ``config``) and
+the trainer with ``eval_episodes`` deterministic episodes; an ``eval.json`` written by ``scripts/evaluate.py
+RUN_DIR`` takes its place when present), ``config.json`` (``algo``, ``config``) and
 ``run_args.json`` (``phantom``, ``sim``). Runs with the same algo, phantom and preset are one table row; each
 column is the mean +- std over the row's seeds of the per-run value (itself a mean over that run's evaluation
 episodes); a row of one seed shows instead the std over that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
@@ -49,14 +50,61 @@ def final_eval(progress_csv: str) -> dict[str, float]:
     return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
 
 
+#: evaluate.py summary key -> the trainer's progress.csv key (and the scale from one to the other)
+EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
+    ("reward", "eval/episode_reward"),
+    ("wall_force", "eval/wall_force"),
+    ("max_force", "eval/max_contact_force_max"),
+    ("force_proxy", "eval/force_proxy"),
+    ("time_to_target", "eval/success_seconds"),
+    ("outside_lumen", "eval/head_outside_lumen_max"),
+)
+
+
+def last_row(progress_csv: str) -> dict[str, float]:
+    """The last row of a progress.csv, as floats (NaN where empty)."""
+    last: dict[str, str] = {}
+    with open(progress_csv) as f:
+        for row in csv.DictReader(f):
+            last = row
+    return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
+
+
+def eval_from_json(path: str) -> tuple[dict[str, float], int]:
+    """An ``evaluate.py`` result (``OUT.json``) in the trainer's ``eval/*`` keys, and its episode count."""
+    with open(path) as f:
+        res = json.load(f)
+    s = res["summary"]
+    ev: dict[str, float] = {}
+    for key, csv_key in EVAL_JSON_KEYS:
+        m = s.get(key, {})
+        ev[csv_key] = math.nan if m.get("mean") is None else float(m["mean"])
+        ev[csv_key + "_std"] = math.nan if m.get("std") is None else float(m["std"])
+    p = float(s["success_rate"]) / 100.0
+    ev["eval/success_rate"], ev["eval/success_rate_std"] = p, math.sqrt(p * (1.0 - p))
+    return ev, int(s["episodes"])
+
+
 def read_run(run_dir: str) -> dict[str, Any]:
-    """``{algo, phantom, sim, seed, steps, eval}`` of one run directory."""
+    """``{algo, phantom, sim, seed, steps, eval, eval_source}`` of one run directory.
+
+    The evaluation is ``eval.json`` in the run directory when there is one (``scripts/evaluate.py RUN_DIR``,
+    e.g. several runs evaluated in one batch after training without evaluation), else the trainer's final
+    evaluation in ``progress.csv``; training wall-clock time and env steps come from progress.csv's last row."""
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = json.load(f)
     with open(os.path.join(run_dir, "run_args.json")) as f:
         args = json.load(f)
-    ev = final_eval(os.path.join(run_dir, "progress.csv"))
     inner = cfg.get("config", cfg)
+    progress = os.path.join(run_dir, "progress.csv")
+    eval_json = os.path.join(run_dir, "eval.json")
+    if os.path.exists(eval_json):
+        ev, episodes = eval_from_json(eval_json)
+        last = last_row(progress)
+        ev["step"], ev["time"] = last.get("step", math.nan), last.get("time", math.nan)
+        source = "evaluate.py"
+    else:
+        ev, episodes, source = final_eval(progress), inner.get("eval_episodes"), "trainer"
     return {
         "run": run_dir,
         "algo": cfg.get("algo", "?"),
@@ -64,8 +112,9 @@ def read_run(run_dir: str) -> dict[str, Any]:
         "sim": args.get("sim") or args.get("env_kw", {}).get("sim") or "default",
         "seed": inner.get("seed"),
         "steps": ev.get("step"),
-        "eval_episodes": inner.get("eval_episodes"),
+        "eval_episodes": episodes,
         "eval": ev,
+        "eval_source": source,
     }
 
 
@@ -93,10 +142,11 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
             "sim": sim,
             "seeds": [r["seed"] for r in rs],
             "steps": [r["steps"] for r in rs],
+            "eval_sources": [r["eval_source"] for r in rs],
             "per_seed": {},
         }
         cells = [phantom, algo.upper(), f"`{sim}`", ",".join(str(s) for s in row["seeds"])]
-        cells += [f"{int(min(row['steps'])):,}", str(rs[0]["eval_episodes"])]
+        cells += [f"{int(min(row['steps'])):,}", ",".join(sorted({str(r["eval_episodes"]) for r in rs}))]
         for name, key, scale, digits in COLUMNS:
             vals = [r["eval"].get(key, math.nan) * scale for r in rs]
             m, s, n = _mean_std(vals)

@@ -210,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(run_args, f, indent=2)
 
     env = build_env(run_args, cfg.num_envs)
-    eval_env = build_env(run_args, _eval_episodes(cfg))
+    n_eval = _eval_episodes(cfg)
+    eval_env = build_env(run_args, n_eval) if n_eval > 0 else None  # 0: no evaluation during training
     total = int(getattr(cfg, "total_steps", getattr(cfg, "num_timesteps", 0)))
     start = (latest_checkpoint(run_dir) or 0) if args.resume else 0
     backend = jax.default_backend()

@@ -360,7 +360,9 @@ def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
     run = os.path.join(runs, "b")
     saved = json.load(open(os.path.join(run, "config.json")))
     assert saved["algo"] == "ddpg" and saved["config"]["actor_network"]["hidden"] == [8, 8]
-    assert saved["config"]["num_envs"] == train_mjx.CPU_NUM_ENVS and latest_checkpoint(run) == 64  # CPU default
+    assert (
+        saved["config"]["num_envs"] == train_mjx.CPU_NUM_ENVS and latest_checkpoint(run) == 64
+    )  # CPU default
     for name in ("progress.csv", "policy.npz", "run_args.json", "tb"):
         assert os.path.exists(os.path.join(run, name)), name
     assert train_mjx.main(["--resume", run, "--no-progress-bar"]) == 0  # already complete: nothing to do
@@ -369,3 +371,19 @@ def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
         np.load(os.path.join(runs, "p.npz"))["p/head/kernel"],
         np.load(os.path.join(run, "policy.npz"))["p/head/kernel"],
     )
+
+
+def test_no_evaluation_when_eval_episodes_is_zero() -> None:
+    """``eval_episodes=0`` trains without evaluating (the policy is evaluated afterwards, batched with others)."""
+    with pytest.raises(ValueError, match="eval_episodes must be >= 0"):
+        DDPGConfig(eval_episodes=-1)
+    e = 8
+    cfg = DDPGConfig(
+        num_envs=e, total_steps=e * 4, batch_size=8, replay_size=e * 8, warmup_steps=e, learning_starts=e,
+        log_every=e * 2, eval_every=e * 2, eval_episodes=0, checkpoint_every=0,
+        actor_network=NetworkConfig(hidden=(8,)), critic_network=NetworkConfig(hidden=(8,)),
+    )  # fmt: skip
+    logged: list[dict] = []
+    _, metrics = train(BanditEnv(), cfg, progress_fn=lambda s, m: logged.append(dict(m)))
+    assert logged and not any(k.startswith("eval/") for m in logged for k in m)
+    assert "train/critic_loss" in metrics and not any(k.startswith("eval/") for k in metrics)

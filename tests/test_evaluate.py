@@ -220,3 +220,82 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     out = str(tmp_path / "t3")
     assert table3.main([a, b, c, "--out", out]) == 0
     assert json.load(open(out + ".json"))["rows"][0]["seeds"] == [0, 1]
+
+
+def _tiny_run(root, name: str, init_seed: int) -> str:
+    """A run directory on the tiny catheter with a random policy (params from ``init_seed``)."""
+    run = root / name
+    run.mkdir()
+    env_kw = {"catheter": "tiny", "impl": "jax", "physics": "cathsim_nofluid", "max_episode_steps": 6}
+    env_kw["image_size"] = 64
+    run_args = {
+        "env": "navigate",
+        "phantom": "tube",
+        "target": "branch",
+        "obs_type": "pixels",
+        "env_kw": env_kw,
+    }
+    (run / "run_args.json").write_text(json.dumps(run_args))
+    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "config": {"seed": init_seed}}))
+    obs = np.zeros((64, 64, 1), np.uint8)
+    params = PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(init_seed), obs[None])
+    export_policy(str(run / "policy.npz"), SMALL_NET, params, 2, obs)
+    return str(run)
+
+
+def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
+    """Two policies in one batch of 2 x 2 envs give each policy exactly its separate evaluation's episodes."""
+    import evaluate
+
+    a, b = _tiny_run(tmp_path, "run_a", 1), _tiny_run(tmp_path, "run_b", 7)
+    out = str(tmp_path / "both")
+    assert evaluate.main([a, b, "--episodes", "2", "--out", out]) == 0
+    for run in (a, b):
+        assert evaluate.main([run, "--episodes", "2"]) == 0  # default output: RUN/eval.json
+    sep = {r: json.load(open(os.path.join(r, "eval.json")))["per_episode"] for r in (a, b)}
+    bat = {r: json.load(open(f"{out}_{os.path.basename(r)}.json")) for r in (a, b)}
+    assert bat[a]["batch"] == 4 and bat[a]["batched_with"] == [a, b]
+    for r in (a, b):
+        for k in ("reward", "length", "path_length", "final_distance", "wall_force"):
+            np.testing.assert_allclose(bat[r]["per_episode"][k], sep[r][k], rtol=1e-5, atol=1e-7, err_msg=k)
+    # the two random policies act differently (else the test could not tell the slices apart)
+    assert not np.allclose(sep[a]["final_distance"], sep[b]["final_distance"])
+    md = open(out + ".md").read()
+    assert md.count("| tube | DDPG | 2 |") == 2 and "crossed the wall %" in md
+
+
+def test_evaluate_rejects_sources_of_different_envs(tmp_path):
+    import evaluate
+
+    a, b = _tiny_run(tmp_path, "run_a", 1), _tiny_run(tmp_path, "run_b", 2)
+    args = json.load(open(os.path.join(b, "run_args.json")))
+    args["env_kw"]["max_episode_steps"] = 9
+    open(os.path.join(b, "run_args.json"), "w").write(json.dumps(args))
+    with pytest.raises(SystemExit, match="must share one env"):
+        evaluate.main([a, b, "--episodes", "2"])
+    with pytest.raises(SystemExit, match="take one source"):
+        evaluate.main([a, a, "--episodes", "2", "--media", str(tmp_path / "m")])
+
+
+def test_table3_prefers_the_run_eval_json(tmp_path):
+    """A run trained without evaluation and evaluated afterwards by evaluate.py: table3 reads eval.json."""
+    import table3
+
+    d = _fake_run(tmp_path, "ddpg_s0", "ddpg", 0, [{"step": 600, "train/episode_reward": -4}])
+    summary = {
+        "reward": {"mean": -12.5, "std": 2.0},
+        "wall_force": {"mean": 0.5, "std": 0.1},
+        "max_force": {"mean": 3.0, "std": 1.0},
+        "force_proxy": {"mean": 1.0, "std": 0.0},
+        "time_to_target": {"mean": None, "std": None},
+        "outside_lumen": {"mean": 0.0, "std": 0.0},
+        "success_rate": 20.0,
+        "episodes": 100,
+    }
+    open(os.path.join(d, "eval.json"), "w").write(json.dumps({"summary": summary}))
+    run = table3.read_run(d)
+    assert run["eval_source"] == "evaluate.py" and run["eval_episodes"] == 100 and run["steps"] == 600
+    md, (row,) = table3.table([run])
+    assert row["success %"]["mean"] == pytest.approx(20.0)
+    assert row["success %"]["episode_std"] == pytest.approx(40.0)  # sqrt(0.2 * 0.8) over the 100 episodes
+    assert "| -12.5 ± 2.0ᵉ |" in md and "| 100 |" in md and row["time (s), successes"]["n"] == 0

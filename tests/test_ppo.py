@@ -390,3 +390,14 @@ def test_ppo_on_tiny_navigation_env_checkpoints_mjx_state(tmp_path: Any) -> None
     assert any(x.size == 0 for x in jax.tree.leaves(ts.env_state.data))
     cfg, restored, _ = ppo.restore_policy(str(tmp_path), env)
     assert _leaves_equal(restored, folded)
+
+
+def test_no_evaluation_when_eval_episodes_is_zero() -> None:
+    """``eval_episodes=0``: PPO trains and logs without ever evaluating (evaluate.py does it afterwards)."""
+    with pytest.raises(ValueError, match="eval_episodes must be >= 0"):
+        dataclasses.replace(SMALL, eval_episodes=-1)
+    logged: list[dict] = []
+    config = dataclasses.replace(SMALL, eval_episodes=0, checkpoint_every=0)
+    _, metrics = ppo.train(PointProbe(horizon=3), config, progress_fn=lambda s, m: logged.append(dict(m)))
+    assert len(logged) == config.num_iterations
+    assert not any(k.startswith("eval/") for m in logged for k in m) and "train/episode_reward" in metrics

@@ -102,7 +102,8 @@ class DDPGConfig:
     eval_every: int = 50_000
     """Env steps between evaluations (0 = only at the end)."""
     eval_episodes: int = 10
-    """Parallel deterministic-policy evaluation episodes."""
+    """Parallel deterministic-policy evaluation episodes (0 = no evaluation during training: evaluate the
+    exported policy afterwards, e.g. several runs in one batch with ``scripts/evaluate.py``)."""
     eval_max_steps: int = 2000
     """Step limit of an evaluation episode."""
     checkpoint_every: int = 100_000
@@ -119,6 +120,8 @@ class DDPGConfig:
             raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
         if self.num_devices > 0:
             sharding.check_divisible(self.num_envs, self.num_devices)
+        if self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0 (0 = no evaluation), got {self.eval_episodes}")
 
     @property
     def steps_per_iteration(self) -> int:
@@ -505,7 +508,11 @@ def train(
             ts = ckpt.restore(ts)
     # init shares arrays between params and targets: give every leaf its own buffer, so donation works
     ts = sharding.distinct_buffers(ts, out_shardings)
-    evaluator = make_evaluator(eval_env or env, learner.policy_apply, cfg.eval_episodes, cfg.eval_max_steps)
+    evaluator = (
+        make_evaluator(eval_env or env, learner.policy_apply, cfg.eval_episodes, cfg.eval_max_steps)
+        if cfg.eval_episodes > 0
+        else None
+    )
     jit_kw = {} if out_shardings is None else {"out_shardings": out_shardings}
     chunk_fn = jax.jit(learner.train_chunk, donate_argnums=0, **jit_kw)
 
@@ -517,6 +524,8 @@ def train(
     metrics: dict[str, float] = {}
 
     def run_eval(ts: TrainState, it: int) -> None:
+        if evaluator is None:
+            return
         key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), it)
         em = {k: float(v) for k, v in evaluator(learner.policy_params(ts), key).items()}
         metrics.update(em)

@@ -98,7 +98,8 @@ class PPOConfig:
     eval_every: int = 100_000
     """Env steps between evaluations of the deterministic policy on ``eval_env`` (0 = only at the end)."""
     eval_episodes: int = 10
-    """Episodes per evaluation (paper: 10), run in parallel."""
+    """Episodes per evaluation (paper: 10), run in parallel (0 = no evaluation during training: evaluate the
+    exported policy afterwards, e.g. several runs in one batch with ``scripts/evaluate.py``)."""
     eval_max_steps: int = 2000
     """Cap on the steps of an evaluation episode (the env's own time limit normally ends it first)."""
     checkpoint_every: int = 100_000
@@ -128,6 +129,8 @@ class PPOConfig:
             raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
         if self.num_devices > 0:
             sharding.check_divisible(self.num_envs, self.num_devices)
+        if self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0 (0 = no evaluation), got {self.eval_episodes}")
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"num_envs * unroll_length = {self.batch_size} is not divisible by "
@@ -660,7 +663,7 @@ def train(
     # init shares some zero arrays: give every leaf its own buffer, so the state can be donated
     ts = sharding.distinct_buffers(ts, out_shardings)
     step_fn = make_train_iteration(env, networks, config, optimizer, donate=True, out_shardings=out_shardings)
-    evaluate = _make_evaluator(eval_env, networks, config)
+    evaluate = _make_evaluator(eval_env, networks, config) if config.eval_episodes > 0 else None
     metrics: dict[str, float] = {}
     try:
         while int(ts.iteration) < config.num_iterations:
@@ -669,7 +672,7 @@ def train(
             after = int(ts.env_steps)
             metrics = algo_logging.to_floats(m)
             last = int(ts.iteration) >= config.num_iterations
-            if _crossed(before, after, config.eval_every) or last:
+            if evaluate is not None and (_crossed(before, after, config.eval_every) or last):
                 metrics.update(evaluate(policy_params_of(ts), after))
             if progress_fn is not None:
                 progress_fn(after, metrics)
