@@ -6,7 +6,8 @@
 #                                      # (evaluate.py, EVAL_EPISODES each); MEDIA=auto|RUN: pictures of a run
 #   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
 # Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
-# this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit), SIMS (bench
+# this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit; counted from
+# T_START, epoch seconds, when set), MIN_JOB (seconds a job needs at least, else skipped; default 20), SIMS (bench
 # presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
 # STEPS (env steps per run, default 600000), EVAL_EPISODES (default 100; 0 = train without evaluating, then run
 # `eval`: one batch for all runs of a phantom costs about what one run's own evaluation does, since a
@@ -21,12 +22,13 @@ mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxcache} JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 log="$OUT/log"
-t_start=$(date +%s)
+t_start=${T_START:-$(date +%s)}  # T_START: share one deadline between several invocations in one device call
 deadline=${DEADLINE:-570}
+min_job=${MIN_JOB:-20}  # a job is skipped when less than this is left before the deadline
 run() {  # run LIMIT_S NAME CMD...: time-limited job (cut to the stage deadline), warp's "Module" lines filtered out
   local limit=$1 name=$2; shift 2
   local left=$((deadline - ($(date +%s) - t_start) - 10))
-  if [ "$left" -lt 20 ]; then echo "=== $name skipped: stage deadline" | tee -a "$log"; return; fi
+  if [ "$left" -lt "$min_job" ]; then echo "=== $name skipped: ${left}s left before the stage deadline" | tee -a "$log"; return; fi
   [ "$limit" -gt "$left" ] && limit=$left
   echo "=== $name (limit ${limit}s): $* ($(date +%T))" | tee -a "$log"
   timeout "$limit" "$@" 2>&1 | grep -v -e '^Module ' -e 'NaN or Inf found' > "$OUT/$name.log"
@@ -53,6 +55,7 @@ train)
   for phantom in ${PHANTOMS:-arch1 arch2}; do
     for seed in ${SEEDS:-0 1 2}; do
       name="${algo}_${phantom}_bca_s${seed}"
+      [ -f "runs/$name/policy.npz" ] && { echo "=== $name skipped: runs/$name/policy.npz exists" | tee -a "$log"; continue; }
       run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
         --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
         --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
