@@ -1,8 +1,9 @@
-"""Training curves from run directories (the paper's Fig. 3 layout): episode reward and eval success rate.
+"""Training curves from run directories (the paper's Fig. 3 layout): episode reward, reward per env step, eval success.
 
     python scripts/plot_training.py results/ddpg_arch1_* results/ppo_arch1_* --out docs/img/curves_arch1.png
 
-Each RUN_DIR needs ``progress.csv`` (``step``, ``train/episode_reward``, ``eval/success_rate``), ``config.json``
+Each RUN_DIR needs ``progress.csv`` (``step``, ``train/episode_reward``, ``train/step_reward``,
+``eval/success_rate``), ``config.json``
 (``algo``, ``config.seed``) and ``run_args.json`` (``phantom``, ``env_kw``). Rows of one phantom share a figure
 row; runs with the same algo, phantom, target, env settings and learner config except the seed are one curve:
 the mean over seeds on a common step grid, with a min-max band. Rows without a value (NaN or empty) are skipped;
@@ -22,7 +23,15 @@ from typing import Any
 import numpy as np
 
 REWARD_KEY = "train/episode_reward"
+#: mean reward of every env step of a log interval (eq. (1): minus the head-target distance in m, +10 at the
+#: target): a curve even when no training episode ended (1024 envs x 586 steps at the paper's 600k budget)
+STEP_REWARD_KEY = "train/step_reward"
 SUCCESS_KEY = "eval/success_rate"
+PANELS = (
+    (REWARD_KEY, "episode reward (train)", ""),
+    (STEP_REWARD_KEY, "reward per env step (train)", ""),
+    (SUCCESS_KEY, "eval success rate", " (%)"),
+)
 
 
 def read_curve(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -116,12 +125,14 @@ def plot(run_dirs: list[str], out: str) -> str:
 
     groups = group_runs(run_dirs)
     phantoms = sorted(groups)
-    fig, axes = plt.subplots(len(phantoms), 2, figsize=(11, 3.6 * len(phantoms)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(phantoms), len(PANELS), figsize=(5.5 * len(PANELS), 3.6 * len(phantoms)), squeeze=False
+    )
     for row, ph in enumerate(phantoms):
         sib = list(groups[ph].values())
         for runs in sib:
             label = group_label(runs, sib)
-            for col, key in enumerate((REWARD_KEY, SUCCESS_KEY)):
+            for col, (key, _, _) in enumerate(PANELS):
                 agg = aggregate([read_curve(os.path.join(r["dir"], "progress.csv"), key) for r in runs])
                 if not len(agg["step"]):
                     continue
@@ -133,14 +144,14 @@ def plot(run_dirs: list[str], out: str) -> str:
                     ax.fill_between(
                         agg["step"], scale * agg["lo"], scale * agg["hi"], alpha=0.2, color=line.get_color()
                     )
-        for col, (name, unit) in enumerate((("episode reward (train)", ""), ("eval success rate", " (%)"))):
+        for col, (_, name, unit) in enumerate(PANELS):
             ax = axes[row, col]
             ax.set_title(f"{ph}: {name}")
             ax.set_xlabel("env steps")
             ax.set_ylabel(name + unit)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
-        axes[row, 1].set_ylim(-5, 105)
+        axes[row, len(PANELS) - 1].set_ylim(-5, 105)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     fig.savefig(out, dpi=110)

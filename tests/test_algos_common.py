@@ -190,6 +190,7 @@ def test_episode_stats_match_python_loop() -> None:
     stats = acting.init_episode_stats(state)
     actions = jax.random.uniform(jax.random.PRNGKey(4), (steps, e, 2), minval=-1, maxval=1)
     episodes: list[tuple[float, int, float, float]] = []
+    all_rewards, all_forces = [], []
     run = [[0.0, 0, 0.0, -np.inf] for _ in range(e)]
     step = jax.jit(
         lambda s, st, a: (lambda n: (n, acting.update_episode_stats(st, n)))(acting.batched_step(env, s, a))
@@ -198,6 +199,8 @@ def test_episode_stats_match_python_loop() -> None:
         state, stats = step(state, stats, actions[t])
         for i in range(e):
             w = float(state.metrics["wall_force"][i])
+            all_rewards.append(float(state.reward[i]))
+            all_forces.append(w)
             run[i] = [run[i][0] + float(state.reward[i]), run[i][1] + 1, run[i][2] + w, max(run[i][3], w)]
             if state.done[i]:
                 episodes.append((run[i][0], run[i][1], run[i][2] / run[i][1], run[i][3]))
@@ -209,8 +212,13 @@ def test_episode_stats_match_python_loop() -> None:
     np.testing.assert_allclose(float(summary["train/episode_length"]), ep[:, 1].mean(), rtol=1e-6)
     np.testing.assert_allclose(float(summary["train/wall_force"]), ep[:, 2].mean(), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(float(summary["train/wall_force_max"]), ep[:, 3].mean(), rtol=1e-5, atol=1e-7)
+    # per-step means over every step, finished episode or not (13 steps x 4 envs)
+    np.testing.assert_allclose(float(summary["train/step_reward"]), np.mean(all_rewards), rtol=1e-5)
+    np.testing.assert_allclose(
+        float(summary["train/step/wall_force"]), np.mean(all_forces), rtol=1e-5, atol=1e-7
+    )
     cleared = acting.summarize_episode_stats(acting.reset_episode_aggregates(stats))
-    assert np.isnan(float(cleared["train/episode_reward"]))
+    assert np.isnan(float(cleared["train/episode_reward"])) and np.isnan(float(cleared["train/step_reward"]))
 
 
 def test_evaluation_with_known_policies() -> None:

@@ -148,7 +148,10 @@ class EpisodeStats:
 
     Per env ``(E,)``: ``reward``, ``length``, ``metric_sum[k]``, ``metric_max[k]`` of the current episode.
     Scalars: ``count`` completed episodes, ``sum_reward``, ``sum_length``, ``sum_metric_mean[k]`` (sum over
-    completed episodes of the per-episode mean of metric k), ``sum_metric_max[k]`` (same for the maximum).
+    completed episodes of the per-episode mean of metric k), ``sum_metric_max[k]`` (same for the maximum);
+    per-step sums over every env step (finished episode or not): ``steps``, ``step_reward``,
+    ``step_metric[k]`` (training curves while episodes are still running: with 1024 envs, 600k steps are
+    fewer than one 2000-step episode per env).
     """
 
     reward: jax.Array
@@ -160,6 +163,9 @@ class EpisodeStats:
     sum_length: jax.Array
     sum_metric_mean: dict[str, jax.Array]
     sum_metric_max: dict[str, jax.Array]
+    steps: jax.Array
+    step_reward: jax.Array
+    step_metric: dict[str, jax.Array]
 
 
 def init_episode_stats(state: State) -> EpisodeStats:
@@ -177,6 +183,9 @@ def init_episode_stats(state: State) -> EpisodeStats:
         sum_length=jnp.zeros((), jnp.float32),
         sum_metric_mean={k: jnp.zeros((), jnp.float32) for k in keys},
         sum_metric_max={k: jnp.zeros((), jnp.float32) for k in keys},
+        steps=jnp.zeros((), jnp.float32),
+        step_reward=jnp.zeros((), jnp.float32),
+        step_metric={k: jnp.zeros((), jnp.float32) for k in keys},
     )
 
 
@@ -198,12 +207,16 @@ def update_episode_stats(stats: EpisodeStats, state: State) -> EpisodeStats:
         sum_length=stats.sum_length + (length * done).sum(),
         sum_metric_mean={k: stats.sum_metric_mean[k] + (msum[k] / length * done).sum() for k in msum},
         sum_metric_max={k: stats.sum_metric_max[k] + jnp.where(done > 0, mmax[k], 0.0).sum() for k in mmax},
+        steps=stats.steps + jnp.float32(done.shape[0]),
+        step_reward=stats.step_reward + state.reward.sum(),
+        step_metric={k: stats.step_metric[k] + state.metrics[k].sum() for k in stats.step_metric},
     )
 
 
 def summarize_episode_stats(stats: EpisodeStats, prefix: str = "train/") -> dict[str, jax.Array]:
     """Means over completed episodes: ``episode_reward``, ``episode_length``, ``episodes``, ``<k>``
-    (mean of per-episode means), ``<k>_max`` (mean of per-episode maxima); NaN when none completed."""
+    (mean of per-episode means), ``<k>_max`` (mean of per-episode maxima); NaN when none completed. Means
+    over every env step since the last reset: ``step_reward`` and ``step/<k>`` (NaN when no step ran)."""
     n = stats.count
     safe = jnp.maximum(n, 1.0)
     nan_if_none = lambda x: jnp.where(n > 0, x / safe, jnp.nan)
@@ -215,11 +228,15 @@ def summarize_episode_stats(stats: EpisodeStats, prefix: str = "train/") -> dict
     for k in stats.sum_metric_mean:
         out[f"{prefix}{k}"] = nan_if_none(stats.sum_metric_mean[k])
         out[f"{prefix}{k}_max"] = nan_if_none(stats.sum_metric_max[k])
+    per_step = lambda x: jnp.where(stats.steps > 0, x / jnp.maximum(stats.steps, 1.0), jnp.nan)
+    out[f"{prefix}step_reward"] = per_step(stats.step_reward)
+    for k in stats.step_metric:
+        out[f"{prefix}step/{k}"] = per_step(stats.step_metric[k])
     return out
 
 
 def reset_episode_aggregates(stats: EpisodeStats) -> EpisodeStats:
-    """Zero the completed-episode aggregates (keep the running per-env sums)."""
+    """Zero the completed-episode and per-step aggregates (keep the running per-env sums)."""
     zero = jnp.zeros((), jnp.float32)
     return stats.replace(
         count=zero,
@@ -227,6 +244,9 @@ def reset_episode_aggregates(stats: EpisodeStats) -> EpisodeStats:
         sum_length=zero,
         sum_metric_mean={k: zero for k in stats.sum_metric_mean},
         sum_metric_max={k: zero for k in stats.sum_metric_max},
+        steps=zero,
+        step_reward=zero,
+        step_metric={k: zero for k in stats.step_metric},
     )
 
 
