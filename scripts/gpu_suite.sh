@@ -4,6 +4,7 @@
 #   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another
 #   bash scripts/gpu_suite.sh eval     # per phantom, every run in runs/ with a policy.npz evaluated in ONE batch
 #                                      # (evaluate.py, EVAL_EPISODES each); MEDIA=auto|RUN: pictures of a run
+#                                      # (auto: the evaluated run with success nearest 50 %)
 #   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
 # Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
 # this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit; counted from
@@ -81,12 +82,12 @@ eval)
     done
   done
   media=${MEDIA:-}
-  if [ "$media" = auto ]; then  # the run with the highest success rate in this stage's evaluations
+  if [ "$media" = auto ]; then  # the run whose success rate is nearest 50 %: likeliest to show a success and a failure
     media=$(python - "$OUT" <<'PY'
 import glob, json, os, sys
-best = max(((json.load(open(p))["summary"]["success_rate"], os.path.basename(os.path.dirname(p)))
-            for p in glob.glob(os.path.join(sys.argv[1], "runs", "*", "eval.json"))), default=(0, ""))
-print(best[1])
+rates = [(json.load(open(p))["summary"]["success_rate"], os.path.basename(os.path.dirname(p)))
+         for p in glob.glob(os.path.join(sys.argv[1], "runs", "*", "eval.json"))]
+print(max(((min(r, 100 - r), n) for r, n in rates if r > 0), default=(0, ""))[1])
 PY
 )
   fi
