@@ -93,6 +93,13 @@ def resolve(args: argparse.Namespace, source: str) -> tuple[dict[str, Any], str,
             run_args = json.load(f)
         run_args["env_kw"] = {**run_args.get("env_kw", {}), **env_kw}
         policy = os.path.join(run_dir, "policy.npz")
+        if not os.path.exists(policy):
+            hint = (
+                f"`python scripts/export_policy.py {run_dir}` writes it from the newest checkpoint"
+                if os.path.isdir(os.path.join(run_dir, "checkpoints"))
+                else "and no checkpoints/ to export it from"
+            )
+            raise SystemExit(f"evaluate.py: {run_dir} has no policy.npz; {hint}")
         algo = args.algo
         if algo is None and os.path.exists(os.path.join(run_dir, "config.json")):
             with open(os.path.join(run_dir, "config.json")) as f:

@@ -275,6 +275,10 @@ def test_evaluate_rejects_sources_of_different_envs(tmp_path):
         evaluate.main([a, b, "--episodes", "2"])
     with pytest.raises(SystemExit, match="take one source"):
         evaluate.main([a, a, "--episodes", "2", "--media", str(tmp_path / "m")])
+    os.remove(os.path.join(a, "policy.npz"))
+    os.makedirs(os.path.join(a, "checkpoints"))
+    with pytest.raises(SystemExit, match="no policy.npz; `python scripts/export_policy.py"):
+        evaluate.main([a, "--episodes", "2"])
 
 
 def test_table3_prefers_the_run_eval_json(tmp_path):
