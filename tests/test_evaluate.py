@@ -114,19 +114,12 @@ def test_load_policy_matches_numpy_policy(tmp_path):
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-def test_evaluate_script_end_to_end(tmp_path):
-    """A random policy on the tiny catheter: every episode runs its 5 steps; JSON, Markdown and pictures."""
-    import evaluate
-
-    run = tmp_path / "run"
-    run.mkdir()
-    env_kw = {
-        "catheter": "tiny",
-        "impl": "jax",
-        "physics": "cathsim_nofluid",
-        "max_episode_steps": 5,
-        "image_size": 64,
-    }
+def _tiny_run(root, name: str, init_seed: int, steps: int = 6) -> str:
+    """A run directory on the tiny catheter with a random policy (params from ``init_seed``)."""
+    run = root / name
+    run.mkdir(parents=True)
+    env_kw = {"catheter": "tiny", "impl": "jax", "physics": "cathsim_nofluid", "max_episode_steps": steps}
+    env_kw["image_size"] = 64
     run_args = {
         "env": "navigate",
         "phantom": "tube",
@@ -135,11 +128,21 @@ def test_evaluate_script_end_to_end(tmp_path):
         "env_kw": env_kw,
     }
     (run / "run_args.json").write_text(json.dumps(run_args))
-    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "config": {}}))
-    _write_policy(str(run / "policy.npz"), np.zeros((64, 64, 1), np.uint8))
+    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "config": {"seed": init_seed}}))
+    obs = np.zeros((64, 64, 1), np.uint8)
+    params = PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(init_seed), obs[None])
+    export_policy(str(run / "policy.npz"), SMALL_NET, params, 2, obs)
+    return str(run)
+
+
+def test_evaluate_script_end_to_end(tmp_path):
+    """A random policy on the tiny catheter: every episode runs its 5 steps; JSON, Markdown and pictures."""
+    import evaluate
+
+    run = _tiny_run(tmp_path, "run", 1, steps=5)
     out = tmp_path / "eval"
     media = tmp_path / "img" / "tiny"
-    assert evaluate.main([str(run), "--episodes", "2", "--out", str(out), "--media", str(media)]) == 0
+    assert evaluate.main([run, "--episodes", "2", "--out", str(out), "--media", str(media)]) == 0
     res = json.loads((tmp_path / "eval.json").read_text())
     assert res["episodes"] == 2 and res["max_steps"] == 5 and res["impl"] == "jax"
     assert res["per_episode"]["length"] == [5, 5] and res["summary"]["success_rate"] == 0.0
@@ -220,27 +223,6 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     out = str(tmp_path / "t3")
     assert table3.main([a, b, c, "--out", out]) == 0
     assert json.load(open(out + ".json"))["rows"][0]["seeds"] == [0, 1]
-
-
-def _tiny_run(root, name: str, init_seed: int) -> str:
-    """A run directory on the tiny catheter with a random policy (params from ``init_seed``)."""
-    run = root / name
-    run.mkdir()
-    env_kw = {"catheter": "tiny", "impl": "jax", "physics": "cathsim_nofluid", "max_episode_steps": 6}
-    env_kw["image_size"] = 64
-    run_args = {
-        "env": "navigate",
-        "phantom": "tube",
-        "target": "branch",
-        "obs_type": "pixels",
-        "env_kw": env_kw,
-    }
-    (run / "run_args.json").write_text(json.dumps(run_args))
-    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "config": {"seed": init_seed}}))
-    obs = np.zeros((64, 64, 1), np.uint8)
-    params = PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(init_seed), obs[None])
-    export_policy(str(run / "policy.npz"), SMALL_NET, params, 2, obs)
-    return str(run)
 
 
 def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
