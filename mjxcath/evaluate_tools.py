@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxcath.algos.acting import batched_reset, batched_step
+from mjxcath.algos.acting import batched_step
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
 from mjxcath.envs.base import Env
 
@@ -225,10 +225,10 @@ def rollout(
         return nxt, out
 
     def reset_fn(key: jax.Array) -> Any:
-        state = batched_reset(env, key, config.num_episodes)
-        if config.repeats == 1:
-            return state
-        return jax.tree.map(lambda x: jnp.concatenate([x] * config.repeats, axis=0), state)
+        # the same keys for every copy, reset in one vmap: concatenating reset states instead would break
+        # MuJoCo Warp, whose contact arrays have a leading dim summed over the batch (naconmax), not per env
+        keys = jax.random.split(key, config.num_episodes)
+        return jax.vmap(env.reset)(jnp.concatenate([keys] * config.repeats, axis=0))
 
     reset = jax.jit(reset_fn)
     chunk = jax.jit(lambda s: jax.lax.scan(body, s, None, length=config.chunk))

@@ -77,7 +77,8 @@ eval)
     run "${RUN_LIMIT:-400}" "eval_$phantom" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_EPISODES:-100}" --out "$OUT/eval_$phantom"
     for d in "${srcs[@]}"; do
       n=$(basename "$d"); mkdir -p "$OUT/runs/$n"
-      [ -f "$OUT/eval_${phantom}_$n.json" ] && cp "$OUT/eval_${phantom}_$n.json" "$OUT/runs/$n/eval.json" && cp "$OUT/eval_${phantom}_$n.md" "$OUT/runs/$n/eval.md"
+      e="$OUT/eval_${phantom}_$n"; [ ${#srcs[@]} -eq 1 ] && e="$OUT/eval_$phantom"  # one source: OUT.json itself
+      [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md"
       cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
     done
   done

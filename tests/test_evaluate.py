@@ -10,6 +10,7 @@ import os
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -285,3 +286,34 @@ def test_table3_prefers_the_run_eval_json(tmp_path):
     assert row["success %"]["mean"] == pytest.approx(20.0)
     assert row["success %"]["episode_std"] == pytest.approx(40.0)  # sqrt(0.2 * 0.8) over the 100 episodes
     assert "| -12.5 ± 2.0ᵉ |" in md and "| 100 |" in md and row["time (s), successes"]["n"] == 0
+
+
+def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
+    """Several policies in one MuJoCo Warp batch (``repeats``): each copy equals the policy's own rollout.
+
+    MuJoCo Warp's contact arrays have a leading dim summed over the batch, so the copies must be reset in one
+    vmap (concatenating reset states fails with "does not match naconmax"), as on the GPU."""
+    import mjxcath
+    from mjxcath.evaluate_tools import RolloutConfig, combine_policies, rollout, select_episodes
+
+    env = mjxcath.make(
+        "navigate",
+        impl="warp",
+        catheter="tiny",
+        phantom="tube",
+        target="branch",
+        obs_type="state",
+        num_envs=4,
+    )
+    push = lambda p, obs: jnp.broadcast_to(jnp.asarray([1.0, 0.0]), (obs.shape[0], 2)) * p
+    twist = lambda p, obs: jnp.broadcast_to(jnp.asarray([0.5, 1.0]), (obs.shape[0], 2)) * p
+    cfg = RolloutConfig(num_episodes=2, max_steps=4, chunk=2)
+    apply_all, params = combine_policies([(push, 1.0), (twist, 1.0)], 2)
+    both = rollout(env, apply_all, params, dataclasses.replace(cfg, repeats=2))
+    assert both.head.shape[:2] == (4, 4)
+    for k, (apply, p) in enumerate(((push, 1.0), (twist, 1.0))):
+        alone = rollout(env, apply, p, cfg)
+        got = select_episodes(both, 2 * k, 2 * k + 2)
+        np.testing.assert_allclose(got.head, alone.head, atol=1e-6)
+        np.testing.assert_allclose(got.head0, alone.head0, atol=1e-7)
+    assert not np.allclose(both.head[:2], both.head[2:])  # the two policies moved the wire differently
