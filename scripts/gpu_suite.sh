@@ -11,8 +11,8 @@
 # T_START, epoch seconds, when set), MIN_JOB (seconds a job needs at least, else skipped; default 20), SIMS (bench
 # presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
 # STEPS (env steps per run, default 600000), EVAL_EPISODES (default 100; 0 = train without evaluating, then run
-# `eval`: one batch for all runs of a phantom costs about what one run's own evaluation does, since a
-# 2000-step evaluation is latency-bound), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
+# `eval`: one batch for all runs of a phantom; a 2000-step evaluation is latency-bound, so 3 policies x 100
+# episodes took 173 s on an H100 where one took 124-127 s), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
 # files to $OUT; they stay in runs/ on the machine for `eval` otherwise).
 # Each job is logged to $OUT/<name>.log, the stage's summary to $OUT/log; a failing or cut job is logged and the
 # stage goes on. XLA's persistent compilation cache (/tmp/jaxcache) lets later runs of one stage skip most of the
@@ -56,6 +56,7 @@ train)
   for phantom in ${PHANTOMS:-arch1 arch2}; do
     for seed in ${SEEDS:-0 1 2}; do
       name="${algo}_${phantom}_bca_s${seed}"
+      [ "${STEPS:-600000}" != 600000 ] && name="${name}_$((${STEPS} / 1000))k"  # another budget: its own run
       [ -f "runs/$name/policy.npz" ] && { echo "=== $name skipped: runs/$name/policy.npz exists" | tee -a "$log"; continue; }
       run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
         --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \

@@ -150,7 +150,10 @@ def plot(run_dirs: list[str], out: str) -> str:
             ax.set_xlabel("env steps")
             ax.set_ylabel(name + unit)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+            if ax.lines:
+                ax.legend(fontsize=8)
+            else:  # e.g. no training episode ended: 1024 envs x 586 steps at 600k, episodes of 2000 steps
+                ax.text(0.5, 0.5, "no values in these runs", ha="center", va="center", transform=ax.transAxes)
         axes[row, len(PANELS) - 1].set_ylim(-5, 105)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)

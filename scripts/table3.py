@@ -10,7 +10,8 @@ column is the mean +- std over the row's seeds of the per-run value (itself a me
 episodes); a row of one seed shows instead the std over that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
 over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
 target (s) over successful episodes; share of episodes whose head left the lumen (wall crossing; a success with a
-crossing is not a valid navigation); training wall-clock time (s, compile included). Writes OUT.md and OUT.json.
+crossing is not a valid navigation); training wall-clock time (s, compile included, the final evaluation not: the
+``time`` of the last progress.csv row without an evaluation). Writes OUT.md and OUT.json.
 """
 
 from __future__ import annotations
@@ -61,12 +62,14 @@ EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
 )
 
 
-def last_row(progress_csv: str) -> dict[str, float]:
-    """The last row of a progress.csv, as floats (NaN where empty)."""
+def last_training_row(progress_csv: str) -> dict[str, float]:
+    """The last row of a progress.csv without an evaluation (its ``time``: training wall clock, compile included,
+    evaluations during training too, the final one not), as floats (NaN where empty)."""
     last: dict[str, str] = {}
     with open(progress_csv) as f:
         for row in csv.DictReader(f):
-            last = row
+            if row.get("eval/success_rate", "") in ("", None):
+                last = row
     return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
 
 
@@ -90,7 +93,7 @@ def read_run(run_dir: str) -> dict[str, Any]:
 
     The evaluation is ``eval.json`` in the run directory when there is one (``scripts/evaluate.py RUN_DIR``,
     e.g. several runs evaluated in one batch after training without evaluation), else the trainer's final
-    evaluation in ``progress.csv``; training wall-clock time and env steps come from progress.csv's last row."""
+    evaluation in ``progress.csv``; training wall-clock time and env steps come from progress.csv's last row without an evaluation."""
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = json.load(f)
     with open(os.path.join(run_dir, "run_args.json")) as f:
@@ -100,11 +103,11 @@ def read_run(run_dir: str) -> dict[str, Any]:
     eval_json = os.path.join(run_dir, "eval.json")
     if os.path.exists(eval_json):
         ev, episodes = eval_from_json(eval_json)
-        last = last_row(progress)
-        ev["step"], ev["time"] = last.get("step", math.nan), last.get("time", math.nan)
         source = "evaluate.py"
     else:
         ev, episodes, source = final_eval(progress), inner.get("eval_episodes"), "trainer"
+    last = last_training_row(progress)
+    ev["step"], ev["time"] = last.get("step", math.nan), last.get("time", math.nan)
     return {
         "run": run_dir,
         "algo": cfg.get("algo", "?"),
