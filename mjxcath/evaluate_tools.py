@@ -98,7 +98,8 @@ class RolloutConfig:
     repeats: int = 1
     """Copies of the ``num_episodes`` reset states in the batch (``repeats * num_episodes`` envs): copy k holds
     policy k's episodes when several policies are evaluated at once (``combine_policies``), every policy
-    starting from the same states."""
+    starting from the same states. (Under MuJoCo Warp the contact capacity ``naconmax`` is one pool for the whole
+    batch, so near capacity a batch can overflow where separate evaluations would not: ``overflow_steps``.)"""
 
     def __post_init__(self) -> None:
         if min(self.num_episodes, self.max_steps, self.chunk, self.repeats) < 1:
@@ -293,8 +294,8 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     N; NaN if none), ``max_force`` (max over steps of ``max_contact_force``, N), ``force_proxy`` (mean) and
     ``force_proxy_max``, ``num_contacts`` (mean), ``path_length`` (m, head displacement summed over the steps
     before the terminal one, see the module docstring), ``final_distance`` and ``min_distance`` (m),
-    ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1), ``outside_lumen`` (0/1: the
-    ``head_outside_lumen`` metric > 0.5 on some step: the wire went through the vessel wall).
+    ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1), and where the env reports
+    ``head_outside_lumen``: ``outside_lumen`` (0/1: > 0.5 on some step: the wire went through the vessel wall).
     """
     a = active_mask(traj.done)
     af = a.astype(np.float64)
@@ -323,7 +324,7 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     cnt = with_contact.sum(axis=1)
     last = np.clip(length.astype(int) - 1, 0, t - 1)
     dist = m.get("distance", zeros)
-    return {
+    out = {
         "reward": (af * traj.reward).sum(axis=1),
         "length": length,
         "seconds": length * dt,
@@ -341,10 +342,12 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
         "min_distance": np.where(a, dist, np.inf).min(axis=1),
         "overflow_steps": (af * m.get("contact_overflow", zeros)).sum(axis=1),
         "diverged": (np.where(a, m.get("diverged", zeros), 0.0) > 0.5).any(axis=1).astype(np.float64),
-        "outside_lumen": (np.where(a, m.get("head_outside_lumen", zeros), 0.0) > 0.5)
-        .any(axis=1)
-        .astype(np.float64),
     }
+    if "head_outside_lumen" in m:  # envs without a lumen (probes) have no such column
+        out["outside_lumen"] = (
+            (np.where(a, m["head_outside_lumen"], 0.0) > 0.5).any(axis=1).astype(np.float64)
+        )
+    return out
 
 
 def _mean_std(x: np.ndarray) -> dict[str, float | None]:

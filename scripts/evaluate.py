@@ -5,9 +5,16 @@
     python scripts/evaluate.py some/policy.npz --phantom arch1 --target bca --sim nofluid_dt12 \
         --env-kw '{"njmax": 2000}'
 
+    python scripts/evaluate.py runs/ddpg_arch2_bca_s0 runs/ddpg_arch2_bca_s1 runs/ppo_arch2_bca_s0 --episodes 100
+
 RUN_DIR: reads ``run_args.json`` (env settings), ``policy.npz`` (the policy) and ``config.json`` (algo name).
 POLICY_NPZ: the env comes from --env/--phantom/--target/--obs-type/--sim/--env-kw.
-Writes ``OUT.json`` (per-episode numbers, summary, command, wall time) and ``OUT.md`` (Table III layout).
+Writes ``OUT.json`` (per-episode numbers, summary, command, wall time) and ``OUT.md`` (Table III layout); OUT
+defaults to SOURCE_DIR/eval (``scripts/table3.py`` reads a run's ``eval.json``).
+Several sources of one env are evaluated in one batch of sources x episodes envs, each policy in its own copy of
+the same reset states (a 2000-step evaluation is latency-bound: 3 policies took 173 s on an H100, one 127 s); each
+source gets its own OUT (``--out OUT`` gives ``OUT_<run name>`` each and a combined ``OUT.md``). GPU execution is
+not bitwise reproducible: episodes of one policy can end differently in another batch (docs/RESULTS.md).
 With ``--media PREFIX`` it records the agent's pixel observations and writes, for the first successful and the
 first failed episode, ``PREFIX_<success|failure>_strip.png`` (frames with their time), ``PREFIX_<...>.gif`` and,
 when MuJoCo's offscreen renderer works, ``PREFIX_<...>_3d.png`` (an oblique 3-D view of the same episode).
@@ -23,11 +30,11 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import shlex  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from typing import Any  # noqa: E402
 
+from _provenance import commit as _git_commit  # noqa: E402
 from _xla_env import set_cpu_xla_flags  # noqa: E402
 
 ARCH_NAMES = {"arch1": "I", "arch2": "II"}
@@ -72,16 +79,6 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--note", default="", help="free text written into the Markdown file")
     return p
-
-
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def resolve(args: argparse.Namespace, source: str) -> tuple[dict[str, Any], str, str, str | None]:
@@ -223,6 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     labels = [source_label(src, rd) for src, (_, _, _, rd) in zip(args.source, sources, strict=True)]
     if len(set(labels)) < k and args.out:
         labels = [f"{i}_{lab}" for i, lab in enumerate(labels)]
+    outs = []
+    for i, (_, policy_path, _, run_dir) in enumerate(sources):
+        out = args.out if k == 1 else (f"{args.out}_{labels[i]}" if args.out else None)
+        outs.append(out or os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval"))
+    if len(set(map(os.path.abspath, outs))) < k:
+        raise SystemExit(
+            "evaluate.py: two sources would write the same output (a source given twice, or two policy files in "
+            "one directory): pass --out PREFIX"
+        )
     t_start = time.time()
     env = build_env(run_args, k * args.episodes)
     loaded = [et.load_policy(path) for _, path, _, _ in sources]
@@ -259,11 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         ep = et.episode_metrics(traj, float(env.dt))
         summary = et.summarize(ep)
         rows.append((arch, algo.upper(), summary))
-        if k == 1:
-            out = args.out
-        else:
-            out = f"{args.out}_{labels[i]}" if args.out else None
-        out = out or os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval")
+        out = outs[i]
         write_result(
             args,
             env,

@@ -2,15 +2,16 @@
 # The GPU runs behind docs/BENCHMARKS.md and docs/RESULTS.md, one stage per device call (each < 10 minutes).
 #   bash scripts/gpu_suite.sh bench    # throughput on arch1: presets x batch sizes, pixels, CPU baselines; profile
 #   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another
-#   bash scripts/gpu_suite.sh eval     # per phantom, every run in runs/ with a policy.npz evaluated in ONE batch
-#                                      # (evaluate.py, EVAL_EPISODES each); MEDIA=auto|RUN: pictures of a run
+#   bash scripts/gpu_suite.sh eval     # per phantom and env, every run in runs/ with a policy.npz evaluated in ONE
+#                                      # batch (evaluate.py, EVAL_N episodes each, default 100); MEDIA=auto|RUN:
+#                                      # pictures of a run (MEDIA_EPISODES, default 100)
 #                                      # (auto: the evaluated run with success nearest 50 %)
 #   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
 # Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
 # this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit; counted from
 # T_START, epoch seconds, when set), MIN_JOB (seconds a job needs at least, else skipped; default 20), SIMS (bench
 # presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
-# STEPS (env steps per run, default 600000), EVAL_EPISODES (default 100; 0 = train without evaluating, then run
+# STEPS (env steps per run, default 600000), EVAL_EPISODES (the trainer's, default 100; 0 = train without evaluating, then run
 # `eval`: one batch for all runs of a phantom; a 2000-step evaluation is latency-bound, so 3 policies x 100
 # episodes took 173 s on an H100 where one took 124-127 s), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
 # files to $OUT; they stay in runs/ on the machine for `eval` otherwise).
@@ -65,22 +66,27 @@ train)
       # what came back of this run so far (policy.npz is ~20 MB: split under the 16 MiB-per-file limit)
       mkdir -p "$OUT/runs/$name"
       cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
-      [ -n "${FETCH_POLICIES:-}" ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
+      [ "${FETCH_POLICIES:-0}" = 1 ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
     done
   done
   ;;
 eval)
   export MUJOCO_GL=${MUJOCO_GL:-egl}
   for phantom in ${PHANTOMS:-arch2 arch1}; do
-    srcs=()
-    for d in runs/*_"${phantom}"_bca_s*; do [ -f "$d/policy.npz" ] && srcs+=("$d"); done
-    [ ${#srcs[@]} -eq 0 ] && { echo "=== no policies for $phantom" | tee -a "$log"; continue; }
-    run "${RUN_LIMIT:-400}" "eval_$phantom" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_EPISODES:-100}" --out "$OUT/eval_$phantom"
-    for d in "${srcs[@]}"; do
-      n=$(basename "$d"); mkdir -p "$OUT/runs/$n"
-      e="$OUT/eval_${phantom}_$n"; [ ${#srcs[@]} -eq 1 ] && e="$OUT/eval_$phantom"  # one source: OUT.json itself
-      [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md"
-      cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
+    # one batch per distinct env (run_args.json): runs of another preset or budget setting get their own batch
+    for h in $(for d in runs/*_"${phantom}"_bca_s*; do [ -f "$d/policy.npz" ] && md5sum < "$d/run_args.json" | cut -c1-8; done | sort -u); do
+      srcs=()
+      for d in runs/*_"${phantom}"_bca_s*; do
+        [ -f "$d/policy.npz" ] && [ "$(md5sum < "$d/run_args.json" | cut -c1-8)" = "$h" ] && srcs+=("$d")
+      done
+      tag="${phantom}_$h"
+      run "${RUN_LIMIT:-400}" "eval_$tag" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_N:-100}" --out "$OUT/eval_$tag"
+      for d in "${srcs[@]}"; do
+        n=$(basename "$d"); mkdir -p "$OUT/runs/$n"
+        e="$OUT/eval_${tag}_$n"; [ ${#srcs[@]} -eq 1 ] && e="$OUT/eval_$tag"  # one source: OUT.json itself
+        [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md"
+        cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
+      done
     done
   done
   media=${MEDIA:-}
@@ -95,7 +101,7 @@ PY
   fi
   if [ -n "$media" ] && [ -f "runs/$media/policy.npz" ]; then
     mkdir -p "$OUT/img"
-    run "${RUN_LIMIT:-400}" "media_$media" python scripts/evaluate.py "runs/$media" --episodes "${MEDIA_EPISODES:-30}" --out "$OUT/img/${media}_media_eval" --media "$OUT/img/$media"
+    run "${RUN_LIMIT:-400}" "media_$media" python scripts/evaluate.py "runs/$media" --episodes "${MEDIA_EPISODES:-100}" --out "$OUT/img/${media}_media_eval" --media "$OUT/img/$media"
   fi
   ;;
 pack)

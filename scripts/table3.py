@@ -10,8 +10,8 @@ column is the mean +- std over the row's seeds of the per-run value (itself a me
 episodes); a row of one seed shows instead the std over that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
 over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
 target (s) over successful episodes; share of episodes whose head left the lumen (wall crossing; a success with a
-crossing is not a valid navigation); training wall-clock time (s, compile included, the final evaluation not: the
-``time`` of the last progress.csv row without an evaluation). Writes OUT.md and OUT.json.
+crossing is not a valid navigation); training wall-clock time (s, compile included; the final evaluation not, unless
+the trainer logged it in the training's last row, as PPO does: see ``training_end``). Writes OUT.md and OUT.json.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def final_eval(progress_csv: str) -> dict[str, float]:
     return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
 
 
-#: evaluate.py summary key -> the trainer's progress.csv key (and the scale from one to the other)
+#: evaluate.py summary key -> the trainer's progress.csv key (success % is converted separately)
 EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
     ("reward", "eval/episode_reward"),
     ("wall_force", "eval/wall_force"),
@@ -62,15 +62,26 @@ EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
 )
 
 
-def last_training_row(progress_csv: str) -> dict[str, float]:
-    """The last row of a progress.csv without an evaluation (its ``time``: training wall clock, compile included,
-    evaluations during training too, the final one not), as floats (NaN where empty)."""
-    last: dict[str, str] = {}
+def training_end(progress_csv: str) -> dict[str, float]:
+    """``step`` (the largest logged) and ``time`` of the end of training in a progress.csv.
+
+    ``time`` is that of the last row at the final step without an evaluation (DDPG logs the final evaluation as a
+    row of its own: training wall clock, compile included, the final evaluation not); when the final step's only
+    row holds an evaluation too (PPO logs both in one row) it is that row's time, and ``time_includes_eval`` is 1.
+    NaN where the file has no rows."""
+    rows: list[dict[str, str]] = []
     with open(progress_csv) as f:
-        for row in csv.DictReader(f):
-            if row.get("eval/success_rate", "") in ("", None):
-                last = row
-    return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
+        rows = list(csv.DictReader(f))
+    num = lambda v: float(v) if v not in ("", None) else math.nan
+    steps = [num(r.get("step")) for r in rows]
+    finite = [x for x in steps if math.isfinite(x)]
+    if not finite:
+        return {"step": math.nan, "time": math.nan, "time_includes_eval": math.nan}
+    final = max(finite)
+    at_end = [r for r, x in zip(rows, steps, strict=True) if x == final]
+    plain = [r for r in at_end if r.get("eval/success_rate", "") in ("", None)]
+    row = (plain or at_end)[-1]
+    return {"step": final, "time": num(row.get("time")), "time_includes_eval": 0.0 if plain else 1.0}
 
 
 def eval_from_json(path: str) -> tuple[dict[str, float], int]:
@@ -93,7 +104,8 @@ def read_run(run_dir: str) -> dict[str, Any]:
 
     The evaluation is ``eval.json`` in the run directory when there is one (``scripts/evaluate.py RUN_DIR``,
     e.g. several runs evaluated in one batch after training without evaluation), else the trainer's final
-    evaluation in ``progress.csv``; training wall-clock time and env steps come from progress.csv's last row without an evaluation."""
+    evaluation in ``progress.csv`` (also when eval.json's ``run_args`` differ from the run's); training wall-clock
+    time and env steps from ``training_end``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = json.load(f)
     with open(os.path.join(run_dir, "run_args.json")) as f:
@@ -101,13 +113,23 @@ def read_run(run_dir: str) -> dict[str, Any]:
     inner = cfg.get("config", cfg)
     progress = os.path.join(run_dir, "progress.csv")
     eval_json = os.path.join(run_dir, "eval.json")
-    if os.path.exists(eval_json):
+    use_json = os.path.exists(eval_json)
+    if use_json:
+        with open(eval_json) as f:
+            evaluated = json.load(f)
+        if evaluated.get("run_args", args) != args:  # e.g. an ad hoc evaluation with another preset
+            print(
+                f"{run_dir}: eval.json was made with other env settings ({evaluated.get('run_args')}) than the "
+                f"run's ({args}); using the trainer's evaluation",
+                file=sys.stderr,
+            )
+            use_json = False
+    if use_json:
         ev, episodes = eval_from_json(eval_json)
         source = "evaluate.py"
     else:
         ev, episodes, source = final_eval(progress), inner.get("eval_episodes"), "trainer"
-    last = last_training_row(progress)
-    ev["step"], ev["time"] = last.get("step", math.nan), last.get("time", math.nan)
+    ev.update(training_end(progress))
     return {
         "run": run_dir,
         "algo": cfg.get("algo", "?"),
@@ -149,7 +171,9 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
             "per_seed": {},
         }
         cells = [phantom, algo.upper(), f"`{sim}`", ",".join(str(s) for s in row["seeds"])]
-        cells += [f"{int(min(row['steps'])):,}", ",".join(sorted({str(r["eval_episodes"]) for r in rs}))]
+        finite_steps = [x for x in row["steps"] if x is not None and math.isfinite(x)]
+        cells += [f"{int(min(finite_steps)):,}" if finite_steps else "-"]
+        cells += [",".join(sorted({str(r["eval_episodes"]) for r in rs}))]
         for name, key, scale, digits in COLUMNS:
             vals = [r["eval"].get(key, math.nan) * scale for r in rs]
             m, s, n = _mean_std(vals)
@@ -159,7 +183,10 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
                 s = rs[0]["eval"].get(key + "_std", math.nan) * scale
                 row[name]["episode_std"] = s
             spread = "" if not math.isfinite(s) else f" ± {s:.{digits}f}" + ("ᵉ" if len(rs) == 1 else "")
-            cells.append("-" if n == 0 else f"{m:.{digits}f}{spread}" + ("" if n == len(rs) else f" ({n})"))
+            cell = "-" if n == 0 else f"{m:.{digits}f}{spread}" + ("" if n == len(rs) else f" ({n})")
+            if key == "time" and any(r["eval"].get("time_includes_eval") == 1.0 for r in rs):
+                cell += " (incl. final eval)"
+            cells.append(cell)
         lines.append("| " + " | ".join(cells) + " |")
         rows.append(row)
     return "\n".join(lines) + "\n", rows

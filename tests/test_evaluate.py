@@ -258,6 +258,8 @@ def test_evaluate_rejects_sources_of_different_envs(tmp_path):
         evaluate.main([a, b, "--episodes", "2"])
     with pytest.raises(SystemExit, match="take one source"):
         evaluate.main([a, a, "--episodes", "2", "--media", str(tmp_path / "m")])
+    with pytest.raises(SystemExit, match="would write the same output"):
+        evaluate.main([a, a, "--episodes", "2"])
     os.remove(os.path.join(a, "policy.npz"))
     os.makedirs(os.path.join(a, "checkpoints"))
     with pytest.raises(SystemExit, match="no policy.npz; `python scripts/export_policy.py"):
@@ -317,3 +319,27 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
         np.testing.assert_allclose(got.head, alone.head, atol=1e-6)
         np.testing.assert_allclose(got.head0, alone.head0, atol=1e-7)
     assert not np.allclose(both.head[:2], both.head[2:])  # the two policies moved the wire differently
+
+
+def test_table3_training_end_and_mismatched_eval_json(tmp_path):
+    """Steps/time at the end of training for DDPG-style (separate eval row) and PPO-style (one row) logs; an
+    eval.json of other env settings is not taken for the run's own evaluation."""
+    import table3
+
+    p = tmp_path / "progress.csv"
+    p.write_text("step,time,eval/success_rate\n10,1.0,\n20,2.0,\n20,3.5,0.5\n")  # DDPG: final eval row apart
+    assert table3.training_end(str(p)) == {"step": 20.0, "time": 2.0, "time_includes_eval": 0.0}
+    p.write_text(
+        "step,time,eval/success_rate\n10,1.0,\n20,3.5,0.5\n"
+    )  # PPO: the last iteration's row has both
+    assert table3.training_end(str(p)) == {"step": 20.0, "time": 3.5, "time_includes_eval": 1.0}
+    d = _fake_run(
+        tmp_path, "ppo_s0", "ppo", 0, [{"step": 30, "eval/success_rate": 0.25}]
+    )  # one row, with eval
+    md, (row,) = table3.table([table3.read_run(d)])
+    assert row["steps"] == [30.0] and "| 30 |" in md
+    summary = {"success_rate": 100.0, "episodes": 5}
+    other = {"env": "navigate", "phantom": "arch1", "env_kw": {"sim": "exact"}}
+    open(os.path.join(d, "eval.json"), "w").write(json.dumps({"summary": summary, "run_args": other}))
+    run = table3.read_run(d)  # run_args.json has env_kw {}: the ad hoc evaluation is not the run's
+    assert run["eval_source"] == "trainer" and run["eval"]["eval/success_rate"] == 0.25
