@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
 import mjxcath.phantoms.arch  # noqa: E402,F401  (registers the arches)
+from mjxcath.fidelity import depth_outside_lumen, lumen_segments  # noqa: E402
 from mjxcath.phantoms import get_phantom  # noqa: E402
 from mjxcath.presets import get_sim_preset  # noqa: E402
 from mjxcath.scene import Scene, build_scene  # noqa: E402
@@ -131,17 +132,14 @@ def make_sim(phantom: str, target: str, sim: str) -> Sim:
     path = np.stack([np.interp(ss, s, cl[:, j]) for j in range(3)], axis=1)
     rv = int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "rotator")])
     tgt = m.site_pos[sc.target_sites[target]].copy()
-    segs = [np.stack([c[:-1, :3], c[1:, :3]], axis=1) for c in sc.phantom.lumen.values()]
-    rads = [0.5 * (c[:-1, 3] + c[1:, 3]) for c in sc.phantom.lumen.values()]
-    return Sim(sc, mujoco.MjData(m), tgt, path, ss, rv, np.concatenate(segs), np.concatenate(rads))
+    segs, rads, _ = lumen_segments(sc.phantom)
+    return Sim(sc, mujoco.MjData(m), tgt, path, ss, rv, segs, rads)
 
 
 def outside_lumen(sim: Sim, point: np.ndarray) -> bool:
     """Whether ``point`` (3,) is outside every lumen tube (the env's ``head_outside_lumen`` test)."""
-    a, b = sim.lumen_segments[:, 0], sim.lumen_segments[:, 1]
-    ab = b - a
-    t = np.clip(np.sum((point - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0)
-    return bool(np.all(np.linalg.norm(point - (a + t[:, None] * ab), axis=1) > sim.lumen_radii))
+    depth, _ = depth_outside_lumen(np.asarray(point, float)[None], sim.lumen_segments, sim.lumen_radii)
+    return bool(depth[0] > 0)
 
 
 def head(sim: Sim) -> np.ndarray:
