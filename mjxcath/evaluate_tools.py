@@ -234,7 +234,7 @@ def rollout(
     reset = jax.jit(reset_fn)
     chunk = jax.jit(lambda s: jax.lax.scan(body, s, None, length=config.chunk))
     t0 = time.time()
-    state = reset(jax.random.PRNGKey(config.seed))
+    init = state = reset(jax.random.PRNGKey(config.seed))  # ``chunk`` does not donate: ``init`` stays valid
     pieces: list[dict[str, Any]] = []
     ended = np.zeros((e,), bool)
     steps = 0
@@ -252,8 +252,7 @@ def rollout(
         # scan output is time-major (T, E, ...): -> (E, T, ...), cut to max_steps
         return np.swapaxes(np.concatenate([get(p) for p in pieces], axis=0), 0, 1)[:, : config.max_steps]
 
-    init = jax.device_get(reset(jax.random.PRNGKey(config.seed)))
-    frames = qpos = mocap = None
+    frames = qpos = mocap = None  # the reset state's pieces are fetched alone, not its whole MJX data
     if config.record_frames and "frames" in pieces[0]:
         frames = np.concatenate([np.asarray(_pixels(init.obs))[:, None], cat(lambda p: p["frames"])], axis=1)
     if config.record_qpos:

@@ -258,6 +258,13 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.time() - t_start
     command = "python scripts/evaluate.py " + " ".join(shlex.quote(a) for a in argv)
     arch = ARCH_NAMES.get(run_args.get("phantom", ""), run_args.get("phantom", "?"))
+    common = {
+        "command": command,
+        "commit": _git_commit(),
+        "device": str(jax.devices()[0]),
+        "impl": getattr(env, "impl", None),
+        "run_args": run_args,
+    }
     rows = []
     for i, (_, policy_path, algo, run_dir) in enumerate(sources):
         n = args.episodes
@@ -265,7 +272,6 @@ def main(argv: list[str] | None = None) -> int:
         ep = et.episode_metrics(traj, float(env.dt))
         summary = et.summarize(ep)
         rows.append((arch, algo.upper(), summary))
-        out = outs[i]
         write_result(
             args,
             env,
@@ -273,13 +279,9 @@ def main(argv: list[str] | None = None) -> int:
             ep,
             summary,
             et.markdown_table([rows[-1]]),
-            out,
+            outs[i],
             {
-                "command": command,
-                "commit": _git_commit(),
-                "device": str(jax.devices()[0]),
-                "impl": getattr(env, "impl", None),
-                "run_args": run_args,
+                **common,
                 "policy": policy_path,
                 "algo": algo,
                 "dt": float(env.dt),
@@ -287,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                 "episodes": n,
                 "seed": args.seed,
                 "batch": cfg.batch,
-                "batched_with": [src for src in args.source if k > 1],
+                "batched_with": list(args.source) if k > 1 else [],
                 "rollout_wall_s": traj_all.wall_s,
                 "wall_s": wall,
             },

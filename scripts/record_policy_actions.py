@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     import mjxcath
+    from mjxcath.algos.acting import batched_reset, batched_step
     from mjxcath.evaluate_tools import load_policy
 
     apply, params, meta = load_policy(a.policy)
@@ -70,12 +71,12 @@ def main(argv: list[str] | None = None) -> int:
             key, k = jax.random.split(key)
             act = apply(params, s.obs)
             act = jnp.clip(act + noise_std * jax.random.normal(k, act.shape), -1.0, 1.0)
-            return (jax.vmap(env.step)(s, act), key), act
+            return (batched_step(env, s, act), key), act
 
         return jax.lax.scan(body, (state, jax.random.PRNGKey(1)), jnp.arange(a.steps))[1]
 
     t0 = time.time()
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), a.episodes))
+    state = jax.jit(lambda k: batched_reset(env, k, a.episodes))(jax.random.PRNGKey(0))
     actions = np.asarray(run(state), np.float32).transpose(1, 0, 2)  # (E, T, 2)
     settings = {
         "policy": a.policy,

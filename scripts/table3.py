@@ -69,7 +69,6 @@ def training_end(progress_csv: str) -> dict[str, float]:
     row of its own: training wall clock, compile included, the final evaluation not); when the final step's only
     row holds an evaluation too (PPO logs both in one row) it is that row's time, and ``time_includes_eval`` is 1.
     NaN where the file has no rows."""
-    rows: list[dict[str, str]] = []
     with open(progress_csv) as f:
         rows = list(csv.DictReader(f))
     num = lambda v: float(v) if v not in ("", None) else math.nan
@@ -84,10 +83,9 @@ def training_end(progress_csv: str) -> dict[str, float]:
     return {"step": final, "time": num(row.get("time")), "time_includes_eval": 0.0 if plain else 1.0}
 
 
-def eval_from_json(path: str) -> tuple[dict[str, float], int]:
-    """An ``evaluate.py`` result (``OUT.json``) in the trainer's ``eval/*`` keys, and its episode count."""
-    with open(path) as f:
-        res = json.load(f)
+def eval_from_json(res: dict[str, Any]) -> tuple[dict[str, float], int]:
+    """An ``evaluate.py`` result (the loaded ``OUT.json``) in the trainer's ``eval/*`` keys, and its episode
+    count."""
     s = res["summary"]
     ev: dict[str, float] = {}
     for key, csv_key in EVAL_JSON_KEYS:
@@ -113,8 +111,8 @@ def read_run(run_dir: str) -> dict[str, Any]:
     inner = cfg.get("config", cfg)
     progress = os.path.join(run_dir, "progress.csv")
     eval_json = os.path.join(run_dir, "eval.json")
-    use_json = os.path.exists(eval_json)
-    if use_json:
+    evaluated = None
+    if os.path.exists(eval_json):
         with open(eval_json) as f:
             evaluated = json.load(f)
         if evaluated.get("run_args", args) != args:  # e.g. an ad hoc evaluation with another preset
@@ -123,9 +121,9 @@ def read_run(run_dir: str) -> dict[str, Any]:
                 f"run's ({args}); using the trainer's evaluation",
                 file=sys.stderr,
             )
-            use_json = False
-    if use_json:
-        ev, episodes = eval_from_json(eval_json)
+            evaluated = None
+    if evaluated is not None:
+        ev, episodes = eval_from_json(evaluated)
         source = "evaluate.py"
     else:
         ev, episodes, source = final_eval(progress), inner.get("eval_episodes"), "trainer"
