@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The GPU runs behind docs/BENCHMARKS.md and docs/RESULTS.md, one stage per device call (each < 10 minutes).
 #   bash scripts/gpu_suite.sh bench    # throughput on arch1: presets x batch sizes, pixels, CPU baselines; profile
-#   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another
+#   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another (PARALLEL=N: N at once)
 #   bash scripts/gpu_suite.sh eval     # per phantom and env, every run in runs/ with a policy.npz evaluated in ONE
-#                                      # batch (evaluate.py, EVAL_N episodes each, default 100); MEDIA=auto|RUN:
+#                                      # batch (evaluate.py, EVAL_N episodes each, default 100; a run evaluated
+#                                      # before is skipped unless EVAL_AGAIN=1); MEDIA=auto|RUN:
 #                                      # pictures of a run (MEDIA_EPISODES, default 100)
 #                                      # (auto: the evaluated run with success nearest 50 %)
 #   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
@@ -54,37 +55,52 @@ train)
   algo=${ALGO:-ddpg}
   extra=()
   [ "$algo" = ddpg ] && extra=(--updates-per-iteration 8)
+  train_job() {  # train_job NAME PHANTOM SEED: one training run, then what came back of it so far
+    local name=$1 phantom=$2 seed=$3
+    run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
+      --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
+      --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
+      --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
+    # policy.npz is ~20 MB: only with FETCH_POLICIES=1 (the 64 MiB a call brings back)
+    mkdir -p "$OUT/runs/$name"
+    cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
+    [ "${FETCH_POLICIES:-0}" = 1 ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
+  }
+  # PARALLEL=N: up to N runs at once on the one GPU (their compilations overlap on the CPU; the GPU time-slices
+  # between the processes). Default 1: one after another.
+  parallel=${PARALLEL:-1}
+  running=0
   for phantom in ${PHANTOMS:-arch1 arch2}; do
     for seed in ${SEEDS:-0 1 2}; do
       name="${algo}_${phantom}_bca_s${seed}"
       [ "${STEPS:-600000}" != 600000 ] && name="${name}_$((${STEPS} / 1000))k"  # another budget: its own run
       [ -f "runs/$name/policy.npz" ] && { echo "=== $name skipped: runs/$name/policy.npz exists" | tee -a "$log"; continue; }
-      run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
-        --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
-        --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
-        --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
-      # what came back of this run so far (policy.npz is ~20 MB: split under the 16 MiB-per-file limit)
-      mkdir -p "$OUT/runs/$name"
-      cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
-      [ "${FETCH_POLICIES:-0}" = 1 ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
+      if [ "$parallel" -le 1 ]; then train_job "$name" "$phantom" "$seed"; continue; fi
+      [ "$running" -ge "$parallel" ] && { wait -n; running=$((running - 1)); }
+      train_job "$name" "$phantom" "$seed" &
+      running=$((running + 1))
+      sleep 2  # staggered starts: distinct log lines, and the first claims the kernel caches
     done
   done
+  wait
   ;;
 eval)
   export MUJOCO_GL=${MUJOCO_GL:-egl}
+  # a run is evaluated once: its eval.json stays in runs/ on the machine (EVAL_AGAIN=1: evaluate it again)
+  todo() { [ -f "$1/policy.npz" ] && { [ "${EVAL_AGAIN:-0}" = 1 ] || [ ! -f "$1/eval.json" ]; }; }
   for phantom in ${PHANTOMS:-arch2 arch1}; do
     # one batch per distinct env (run_args.json): runs of another preset or budget setting get their own batch
-    for h in $(for d in runs/*_"${phantom}"_bca_s*; do [ -f "$d/policy.npz" ] && md5sum < "$d/run_args.json" | cut -c1-8; done | sort -u); do
+    for h in $(for d in runs/*_"${phantom}"_bca_s*; do todo "$d" && md5sum < "$d/run_args.json" | cut -c1-8; done | sort -u); do
       srcs=()
       for d in runs/*_"${phantom}"_bca_s*; do
-        [ -f "$d/policy.npz" ] && [ "$(md5sum < "$d/run_args.json" | cut -c1-8)" = "$h" ] && srcs+=("$d")
+        todo "$d" && [ "$(md5sum < "$d/run_args.json" | cut -c1-8)" = "$h" ] && srcs+=("$d")
       done
       tag="${phantom}_$h"
       run "${RUN_LIMIT:-400}" "eval_$tag" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_N:-100}" --out "$OUT/eval_$tag"
       for d in "${srcs[@]}"; do
         n=$(basename "$d"); mkdir -p "$OUT/runs/$n"
         e="$OUT/eval_${tag}_$n"; [ ${#srcs[@]} -eq 1 ] && e="$OUT/eval_$tag"  # one source: OUT.json itself
-        [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md"
+        [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md" && cp "$e.json" "$d/eval.json"
         cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
       done
     done
