@@ -12,7 +12,7 @@
 # this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit; counted from
 # T_START, epoch seconds, when set), MIN_JOB (seconds a job needs at least, else skipped; default 20), SIMS (bench
 # presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
-# STEPS (env steps per run, default 600000), EVAL_EPISODES (the trainer's, default 100; 0 = train without evaluating, then run
+# STEPS (env steps per run, default 600000), TAG (suffix of the run names, for runs with other EXTRA flags), EVAL_EPISODES (the trainer's, default 100; 0 = train without evaluating, then run
 # `eval`: one batch for all runs of a phantom; a 2000-step evaluation is latency-bound, so 3 policies x 100
 # episodes took 173 s on an H100 where one took 124-127 s), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
 # files to $OUT; they stay in runs/ on the machine for `eval` otherwise).
@@ -74,6 +74,7 @@ train)
     for seed in ${SEEDS:-0 1 2}; do
       name="${algo}_${phantom}_bca_s${seed}"
       [ "${STEPS:-600000}" != 600000 ] && name="${name}_$((${STEPS} / 1000))k"  # another budget: its own run
+      name="${name}${TAG:+_$TAG}"  # TAG: runs with other EXTRA settings get their own names
       [ -f "runs/$name/policy.npz" ] && { echo "=== $name skipped: runs/$name/policy.npz exists" | tee -a "$log"; continue; }
       if [ "$parallel" -le 1 ]; then train_job "$name" "$phantom" "$seed"; continue; fi
       [ "$running" -ge "$parallel" ] && { wait -n; running=$((running - 1)); }
