@@ -34,6 +34,7 @@ CPU_TOTAL_STEPS = 512
 CPU_EVAL_MAX_STEPS = 100
 CPU_EVAL_EPISODES = 4
 CPU_BATCH_SIZE = 32
+CPU_UPDATES_PER_ITERATION = 1
 RUN_ARGS_FILE = "run_args.json"
 PROBES = ("bandit", "pointmass", "imageprobe")
 
@@ -109,6 +110,8 @@ def _cpu_warmup(cfg: Any, total_steps: int) -> Any:
     # CNN updates on 1024 images take seconds each on a CPU: smaller batches, and log often enough to see progress
     if "batch_size" in names:
         changes["batch_size"] = min(cfg.batch_size, CPU_BATCH_SIZE)
+    if "updates_per_iteration" in names:
+        changes["updates_per_iteration"] = min(cfg.updates_per_iteration, CPU_UPDATES_PER_ITERATION)
     if "log_every" in names:
         changes["log_every"] = min(cfg.log_every, total_steps // 8)
     return dataclasses.replace(cfg, **changes)
@@ -181,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"notice: no accelerator found; using --num-envs {num_envs} --total-steps "
                 f"{total_steps or 'default'} (with the CPU default step count: batch size <= {CPU_BATCH_SIZE}, "
+                f"<= {CPU_UPDATES_PER_ITERATION} DDPG update per iteration, "
                 f"{CPU_EVAL_EPISODES} evaluation episodes capped at {CPU_EVAL_MAX_STEPS} steps; pass --num-envs / --total-steps to override)"
             )
         cfg = _set_steps(cfg, num_envs, total_steps)

@@ -145,6 +145,7 @@ def test_ddpg_solves_bandit() -> None:
     e, iters = 16, 600
     cfg = DDPGConfig(
         num_envs=e,
+        updates_per_iteration=1,
         total_steps=e * iters,
         batch_size=128,
         replay_size=e * 200,
@@ -179,6 +180,7 @@ def test_ddpg_solves_pointmass() -> None:
     e, iters = 16, 1500
     cfg = DDPGConfig(
         num_envs=e,
+        updates_per_iteration=1,
         total_steps=e * iters,
         batch_size=256,
         replay_size=e * 2000,
@@ -380,6 +382,7 @@ def test_no_evaluation_when_eval_episodes_is_zero() -> None:
     e = 8
     cfg = DDPGConfig(
         num_envs=e, total_steps=e * 4, batch_size=8, replay_size=e * 8, warmup_steps=e, learning_starts=e,
+        updates_per_iteration=1,
         log_every=e * 2, eval_every=e * 2, eval_episodes=0, checkpoint_every=0,
         actor_network=NetworkConfig(hidden=(8,)), critic_network=NetworkConfig(hidden=(8,)),
     )  # fmt: skip

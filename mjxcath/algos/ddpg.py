@@ -55,8 +55,9 @@ class DDPGConfig:
     code path of ``num_devices > 1``, runnable (and checkable) on a single GPU."""
     unroll_length: int = 1
     """Env steps per env per training iteration."""
-    updates_per_iteration: int = 1
-    """Gradient steps per training iteration."""
+    updates_per_iteration: int = 8
+    """Gradient steps per training iteration (8: the setting of every GPU run in docs/RESULTS.md; 1 gave 586
+    updates in the paper's 600k steps at 1024 envs)."""
     batch_size: int = 1024
     """Transitions per gradient step (tens of thousands are fine on a GPU)."""
     replay_size: int = 1_000_000
