@@ -16,7 +16,8 @@
 # `eval`: one batch for all runs of a phantom; a 2000-step evaluation is latency-bound, so 3 policies x 100
 # episodes took 173 s on an H100 where one took 124-127 s), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
 # files to $OUT; they stay in runs/ on the machine for `eval` otherwise).
-# Each job is logged to $OUT/<name>.log, the stage's summary to $OUT/log; a failing or cut job is logged and the
+# A run cut by the deadline goes on from its last checkpoint (CKPT_EVERY env steps) when the stage meets it again
+# while the machine is warm. Each job is logged to $OUT/<name>.log, the stage's summary to $OUT/log; a failing or cut job is logged and the
 # stage goes on. XLA's persistent compilation cache (/tmp/jaxcache) lets later runs of one stage skip most of the
 # compile time of the first; MuJoCo Warp caches its kernels on disk as well.
 set -u
@@ -57,10 +58,14 @@ train)
   [ "$algo" = ddpg ] && extra=(--updates-per-iteration 8)
   train_job() {  # train_job NAME PHANTOM SEED: one training run, then what came back of it so far
     local name=$1 phantom=$2 seed=$3
-    run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
-      --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
-      --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
-      --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
+    if ls runs/"$name"/checkpoints/[0-9]* > /dev/null 2>&1; then  # cut in an earlier call: go on from its checkpoint
+      run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --resume "runs/$name" --no-progress-bar
+    else
+      run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
+        --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
+        --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
+        --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
+    fi
     # policy.npz is ~20 MB: only with FETCH_POLICIES=1 (the 64 MiB a call brings back)
     mkdir -p "$OUT/runs/$name"
     cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
