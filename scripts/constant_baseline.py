@@ -46,8 +46,12 @@ def run_constant(
     delta: float = 0.008,
     insertion_noise: float = 0.001,
     seed: int = 0,
+    noise_std: float = 0.0,
 ) -> dict:
-    """Episodes of one constant action; returns the per-episode results and their summary."""
+    """Episodes of one constant action; returns the per-episode results and their summary.
+
+    ``noise_std > 0``: each step's action is ``tanh(arctanh(action) + noise_std * N(0, 1))`` per component
+    (the tanh-squashed Gaussian of a PPO policy whose mode is ``action``), seeded."""
     cath, phys = get_sim_preset(sim)
     phantom = get_phantom(phantom_name)
     sc = build_scene(cath, phantom, phys)
@@ -57,6 +61,7 @@ def run_constant(
     rng = np.random.default_rng(seed)
     d = mujoco.MjData(m)
     mount0 = d.mocap_pos[sc.mount_mocap].copy()
+    loc = np.arctanh(np.clip(np.asarray(action, np.float64), -0.995, 0.995))
     rows = []
     for _ in range(episodes):
         mujoco.mj_resetData(m, d)
@@ -64,7 +69,7 @@ def run_constant(
         mujoco.mj_forward(m, d)
         best, steps, crossed, success = np.inf, max_steps, False, False
         for t in range(max_steps):
-            d.ctrl[:] = action
+            d.ctrl[:] = action if noise_std <= 0 else np.tanh(loc + noise_std * rng.normal(size=loc.shape))
             for _ in range(phys.substeps):
                 mujoco.mj_step(m, d)
             head = d.site_xpos[sc.head_site]
@@ -74,11 +79,20 @@ def run_constant(
             if dist <= delta:
                 success, steps = True, t + 1
                 break
-        rows.append({"success": success, "steps": steps, "closest_mm": best * 1e3, "crossed": bool(crossed)})
+        rows.append(
+            {
+                "success": success,
+                "steps": steps,
+                "closest_mm": best * 1e3,
+                "final_mm": dist * 1e3,
+                "crossed": bool(crossed),
+            }
+        )
     succ = [r for r in rows if r["success"]]
     return {
         "phantom": phantom_name,
         "action": list(action),
+        "noise_std": noise_std,
         "sim": sim,
         "episodes": episodes,
         "max_steps": max_steps,
@@ -86,6 +100,7 @@ def run_constant(
         "steps_to_target": float(np.mean([r["steps"] for r in succ])) if succ else None,
         "seconds_to_target": float(np.mean([r["steps"] for r in succ]) * phys.control_dt) if succ else None,
         "closest_mm_median": float(np.median([r["closest_mm"] for r in rows])),
+        "final_mm_median": float(np.median([r["final_mm"] for r in rows])),
         "episodes_crossing_wall": int(sum(r["crossed"] for r in rows)),
         "per_episode": rows,
     }
@@ -100,29 +115,55 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--max-steps", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--actions",
+        nargs="+",
+        default=None,
+        metavar="PUSH,ROTATE",
+        help="actions to hold (default: full push with full rotation either way, full push, half push with rotation)",
+    )
+    ap.add_argument(
+        "--noise-std",
+        type=float,
+        default=0.0,
+        help="pre-tanh Gaussian noise on every step's action (a PPO policy's exploration around the held action)",
+    )
     ap.add_argument("--out", default=None, help="write OUT.json and OUT.md")
     a = ap.parse_args(argv)
     if a.episodes < 1 or a.max_steps < 1:
         ap.error("--episodes and --max-steps must be >= 1")
+    if a.noise_std < 0:
+        ap.error(f"--noise-std must be >= 0, got {a.noise_std}")
+    actions = ACTIONS
+    if a.actions:
+        try:
+            actions = tuple(tuple(float(x) for x in s.split(",")) for s in a.actions)
+        except ValueError:
+            ap.error(f"--actions takes PUSH,ROTATE pairs of numbers, got {a.actions}")
+        if any(len(x) != 2 or max(abs(v) for v in x) > 1 for x in actions):
+            ap.error(f"--actions takes PUSH,ROTATE pairs in [-1, 1], got {a.actions}")
     t0 = time.time()
     results = []
     for ph in a.phantoms:
-        for act in ACTIONS:
-            r = run_constant(ph, act, a.episodes, a.max_steps, a.sim, seed=a.seed)
+        for act in actions:
+            r = run_constant(ph, act, a.episodes, a.max_steps, a.sim, seed=a.seed, noise_std=a.noise_std)
             results.append(r)
             print(json.dumps({k: v for k, v in r.items() if k != "per_episode"}), flush=True)
     lines = [
         f"Constant actions, `{a.sim}`, {a.episodes} episodes each (1 mm insertion noise, seed {a.seed}), at most "
-        f"{a.max_steps} control steps; MuJoCo C.",
+        f"{a.max_steps} control steps; MuJoCo C."
+        + (
+            f" Every step's action: tanh(arctanh(action) + {a.noise_std} N(0, 1))." if a.noise_std > 0 else ""
+        ),
         "",
-        "| arch | [push, rotate] | success % | time to target (s) | median closest (mm) | episodes crossing the wall |",
-        "|---|---|---|---|---|---|",
+        "| arch | [push, rotate] | success % | time to target (s) | median closest (mm) | median final (mm) | episodes crossing the wall |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         t = "-" if r["seconds_to_target"] is None else f"{r['seconds_to_target']:.2f}"
         lines.append(
             f"| {r['phantom']} | {r['action']} | {r['success_rate']:.0f} | {t} | {r['closest_mm_median']:.1f} | "
-            f"{r['episodes_crossing_wall']} |"
+            f"{r['final_mm_median']:.1f} | {r['episodes_crossing_wall']} |"
         )
     md = "\n".join(lines) + "\n"
     print(md)

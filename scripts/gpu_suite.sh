@@ -67,6 +67,7 @@ train)
         --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
     fi
     # policy.npz is ~20 MB: only with FETCH_POLICIES=1 (the 64 MiB a call brings back)
+    [ -d "runs/$name" ] || return 0  # skipped (deadline): nothing to bring back
     mkdir -p "$OUT/runs/$name"
     cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
     [ "${FETCH_POLICIES:-0}" = 1 ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"

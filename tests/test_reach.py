@@ -105,3 +105,23 @@ def test_constant_action_baseline() -> None:
     )
     miss = cb.run_constant("arch1", (1.0, 0.0), episodes=1, max_steps=40, sim="nofluid_stiff")
     assert miss["success_rate"] == 0.0 and miss["steps_to_target"] is None and miss["closest_mm_median"] > 30
+
+
+def test_noise_baseline_moves_the_wire_and_is_seeded() -> None:
+    """constant_baseline --noise-std: zero mode plus exploration-like noise inserts the wire (the held zero action
+    alone does not), the same seed gives the same episodes, and bad --actions are refused."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import constant_baseline as cb
+
+    kw = dict(episodes=1, max_steps=40, sim="nofluid_stiff")
+    still = cb.run_constant("arch1", (0.0, 0.0), **kw)["per_episode"][0]
+    noisy = cb.run_constant("arch1", (0.0, 0.0), noise_std=0.82, **kw)["per_episode"][0]
+    again = cb.run_constant("arch1", (0.0, 0.0), noise_std=0.82, **kw)["per_episode"][0]
+    assert noisy == again
+    assert still["closest_mm"] > 100.0  # no push, no insertion: the head stays ~10 cm from the BCA
+    # a push/pull random walk that cannot retract past the start drifts in (measured: 104 -> 76 mm in 40 steps)
+    assert noisy["closest_mm"] < still["closest_mm"] - 10.0
+    with pytest.raises(SystemExit):
+        cb.main(["--actions", "2,0"])
