@@ -58,7 +58,8 @@ def run_constant(
     m = sc.model
     tgt = m.site_pos[sc.target_sites[target]].copy()
     segs, radii, _ = lumen_segments(phantom)  # the env's head_outside_lumen test: depth > 0
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)  # reset offsets: the same stream with or without action noise
+    noise_rng = np.random.default_rng([seed, 1])
     d = mujoco.MjData(m)
     mount0 = d.mocap_pos[sc.mount_mocap].copy()
     loc = np.arctanh(np.clip(np.asarray(action, np.float64), -0.995, 0.995))
@@ -67,14 +68,16 @@ def run_constant(
         mujoco.mj_resetData(m, d)
         d.mocap_pos[sc.mount_mocap] = mount0 + ball_offset(rng, insertion_noise)
         mujoco.mj_forward(m, d)
-        best, steps, crossed, success = np.inf, max_steps, False, False
+        best, steps, crossed, success, dist_sum = np.inf, max_steps, False, False, 0.0
         for t in range(max_steps):
-            d.ctrl[:] = action if noise_std <= 0 else np.tanh(loc + noise_std * rng.normal(size=loc.shape))
+            d.ctrl[:] = (
+                action if noise_std <= 0 else np.tanh(loc + noise_std * noise_rng.normal(size=loc.shape))
+            )
             for _ in range(phys.substeps):
                 mujoco.mj_step(m, d)
             head = d.site_xpos[sc.head_site]
             dist = float(np.linalg.norm(head - tgt))
-            best = min(best, dist)
+            best, dist_sum = min(best, dist), dist_sum + dist
             crossed |= bool(depth_outside_lumen(head[None], segs, radii)[0][0] > 0)
             if dist <= delta:
                 success, steps = True, t + 1
@@ -85,6 +88,7 @@ def run_constant(
                 "steps": steps,
                 "closest_mm": best * 1e3,
                 "final_mm": dist * 1e3,
+                "mean_mm": dist_sum / steps * 1e3,
                 "crossed": bool(crossed),
             }
         )
@@ -101,6 +105,7 @@ def run_constant(
         "seconds_to_target": float(np.mean([r["steps"] for r in succ]) * phys.control_dt) if succ else None,
         "closest_mm_median": float(np.median([r["closest_mm"] for r in rows])),
         "final_mm_median": float(np.median([r["final_mm"] for r in rows])),
+        "mean_mm_median": float(np.median([r["mean_mm"] for r in rows])),
         "episodes_crossing_wall": int(sum(r["crossed"] for r in rows)),
         "per_episode": rows,
     }
@@ -116,11 +121,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
-        "--actions",
-        nargs="+",
+        "--action",
+        action="append",
         default=None,
         metavar="PUSH,ROTATE",
-        help="actions to hold (default: full push with full rotation either way, full push, half push with rotation)",
+        help="an action to hold, repeatable; write --action=-1,0 for a negative push (default: full push with full "
+        "rotation either way, full push, half push with rotation)",
     )
     ap.add_argument(
         "--noise-std",
@@ -135,13 +141,13 @@ def main(argv: list[str] | None = None) -> int:
     if a.noise_std < 0:
         ap.error(f"--noise-std must be >= 0, got {a.noise_std}")
     actions = ACTIONS
-    if a.actions:
+    if a.action:
         try:
-            actions = tuple(tuple(float(x) for x in s.split(",")) for s in a.actions)
+            actions = tuple(tuple(float(x) for x in v.split(",")) for v in a.action)
         except ValueError:
-            ap.error(f"--actions takes PUSH,ROTATE pairs of numbers, got {a.actions}")
-        if any(len(x) != 2 or max(abs(v) for v in x) > 1 for x in actions):
-            ap.error(f"--actions takes PUSH,ROTATE pairs in [-1, 1], got {a.actions}")
+            ap.error(f"--action takes a PUSH,ROTATE pair of numbers, got {a.action}")
+        if any(len(x) != 2 or not np.isfinite(x).all() or max(abs(v) for v in x) > 1 for x in actions):
+            ap.error(f"--action takes a PUSH,ROTATE pair of finite numbers in [-1, 1], got {a.action}")
     t0 = time.time()
     results = []
     for ph in a.phantoms:
@@ -150,20 +156,21 @@ def main(argv: list[str] | None = None) -> int:
             results.append(r)
             print(json.dumps({k: v for k, v in r.items() if k != "per_episode"}), flush=True)
     lines = [
-        f"Constant actions, `{a.sim}`, {a.episodes} episodes each (1 mm insertion noise, seed {a.seed}), at most "
+        f"{'Noisy' if a.noise_std > 0 else 'Constant'} actions, `{a.sim}`, {a.episodes} episodes each (1 mm insertion noise, seed {a.seed}), at most "
         f"{a.max_steps} control steps; MuJoCo C."
         + (
             f" Every step's action: tanh(arctanh(action) + {a.noise_std} N(0, 1))." if a.noise_std > 0 else ""
         ),
         "",
-        "| arch | [push, rotate] | success % | time to target (s) | median closest (mm) | median final (mm) | episodes crossing the wall |",
-        "|---|---|---|---|---|---|---|",
+        "| arch | [push, rotate] | success % | time to target (s) | median closest (mm) | median final (mm) "
+        "| median of the mean over steps (mm) | episodes crossing the wall |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         t = "-" if r["seconds_to_target"] is None else f"{r['seconds_to_target']:.2f}"
         lines.append(
             f"| {r['phantom']} | {r['action']} | {r['success_rate']:.0f} | {t} | {r['closest_mm_median']:.1f} | "
-            f"{r['final_mm_median']:.1f} | {r['episodes_crossing_wall']} |"
+            f"{r['final_mm_median']:.1f} | {r['mean_mm_median']:.1f} | {r['episodes_crossing_wall']} |"
         )
     md = "\n".join(lines) + "\n"
     print(md)

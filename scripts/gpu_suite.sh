@@ -6,7 +6,7 @@
 #                                      # batch (evaluate.py, EVAL_N episodes each, default 100; a run evaluated
 #                                      # before is skipped unless EVAL_AGAIN=1); MEDIA=auto|RUN:
 #                                      # pictures of a run (MEDIA_EPISODES, default 100)
-#                                      # (auto: the evaluated run with success nearest 50 %)
+#                                      # (auto: the run evaluated on this machine with success nearest 50 %)
 #   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
 # Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
 # this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit; counted from
@@ -58,9 +58,11 @@ train)
   [ "$algo" = ddpg ] && extra=(--updates-per-iteration 8)
   train_job() {  # train_job NAME PHANTOM SEED: one training run, then what came back of it so far
     local name=$1 phantom=$2 seed=$3
-    if ls runs/"$name"/checkpoints/[0-9]* > /dev/null 2>&1; then  # cut in an earlier call: go on from its checkpoint
+    if ls runs/"$name"/checkpoints 2> /dev/null | grep -qx '[0-9]*'; then  # cut in an earlier call: resume
       run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --resume "runs/$name" --no-progress-bar
     else
+      # cut before any checkpoint: start afresh in an empty folder (progress.csv would append to the old rows)
+      [ -d "runs/$name" ] && { echo "=== $name: removing the cut run without a checkpoint" | tee -a "$log"; rm -rf "runs/$name"; }
       run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
         --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
         --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
@@ -71,6 +73,7 @@ train)
     mkdir -p "$OUT/runs/$name"
     cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
     [ "${FETCH_POLICIES:-0}" = 1 ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
+    return 0
   }
   # PARALLEL=N: up to N runs at once on the one GPU (their compilations overlap on the CPU; the GPU time-slices
   # between the processes). Default 1: one after another.
@@ -117,7 +120,7 @@ eval)
     media=$(python - "$OUT" <<'PY'
 import glob, json, os, sys
 rates = [(json.load(open(p))["summary"]["success_rate"], os.path.basename(os.path.dirname(p)))
-         for p in glob.glob(os.path.join(sys.argv[1], "runs", "*", "eval.json"))]
+         for p in glob.glob(os.path.join("runs", "*", "eval.json"))]  # every run evaluated on this machine
 print(max(((min(r, 100 - r), n) for r, n in rates if r > 0), default=(0, ""))[1])
 PY
 )

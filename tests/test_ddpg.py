@@ -336,6 +336,8 @@ def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
     runs = str(tmp_path)
     argv = ["--env", "bandit", "--runs-dir", runs, "--name", "b", "--total-steps", "64", "--no-progress-bar"]
     argv += [
+        "--updates-per-iteration",
+        "1",
         "--log-every",
         "16",
         "--checkpoint-every",
@@ -390,3 +392,12 @@ def test_no_evaluation_when_eval_episodes_is_zero() -> None:
     _, metrics = train(BanditEnv(), cfg, progress_fn=lambda s, m: logged.append(dict(m)))
     assert logged and not any(k.startswith("eval/") for m in logged for k in m)
     assert "train/critic_loss" in metrics and not any(k.startswith("eval/") for k in metrics)
+
+
+def test_cpu_smoke_run_caps_the_default_updates() -> None:
+    """The CPU default run (no --num-envs / --total-steps) keeps 1 DDPG update per iteration; the GPU default is 8."""
+    train_mjx = _load_script("train_mjx")
+    assert DDPGConfig().updates_per_iteration == 8
+    cfg = train_mjx._cpu_warmup(DDPGConfig(), train_mjx.CPU_TOTAL_STEPS)
+    assert cfg.updates_per_iteration == train_mjx.CPU_UPDATES_PER_ITERATION == 1
+    assert cfg.batch_size == train_mjx.CPU_BATCH_SIZE and cfg.warmup_steps <= train_mjx.CPU_TOTAL_STEPS // 4

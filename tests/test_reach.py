@@ -123,5 +123,6 @@ def test_noise_baseline_moves_the_wire_and_is_seeded() -> None:
     assert still["closest_mm"] > 100.0  # no push, no insertion: the head stays ~10 cm from the BCA
     # a push/pull random walk that cannot retract past the start drifts in (measured: 104 -> 76 mm in 40 steps)
     assert noisy["closest_mm"] < still["closest_mm"] - 10.0
-    with pytest.raises(SystemExit):
-        cb.main(["--actions", "2,0"])
+    for bad in (["--action", "2,0"], ["--action=nan,0"], ["--action", "1"], ["--noise-std", "-1"]):
+        with pytest.raises(SystemExit):
+            cb.main([*bad, "--phantoms", "arch1", "--episodes", "1", "--max-steps", "1"])

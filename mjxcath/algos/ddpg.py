@@ -56,8 +56,8 @@ class DDPGConfig:
     unroll_length: int = 1
     """Env steps per env per training iteration."""
     updates_per_iteration: int = 8
-    """Gradient steps per training iteration (8: the setting of every GPU run in docs/RESULTS.md; 1 gave 586
-    updates in the paper's 600k steps at 1024 envs)."""
+    """Gradient steps per training iteration (8: the setting of every GPU run in docs/RESULTS.md; 1 gives about
+    577 updates in the paper's 600k steps at 1024 envs, learning starting after 10k)."""
     batch_size: int = 1024
     """Transitions per gradient step (tens of thousands are fine on a GPU)."""
     replay_size: int = 1_000_000

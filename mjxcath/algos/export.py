@@ -79,5 +79,9 @@ def export_policy(
     }
     arrays = {PARAM_PREFIX + k: v for k, v in flatten_params(params).items()}
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
-    return path if path.endswith(".npz") else path + ".npz"
+    path = path if path.endswith(".npz") else path + ".npz"
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:  # written whole, then renamed: a reader never sees half a policy.npz
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+    os.replace(tmp, path)
+    return path
