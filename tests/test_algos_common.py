@@ -350,3 +350,20 @@ def test_csv_and_tensorboard_logging(tmp_path: os.PathLike) -> None:
     more(30, {"train/episode_reward": 0.0})
     with open(os.path.join(run, "progress.csv")) as f:
         assert len(list(csv.DictReader(f))) == 3
+
+
+def test_csv_resume_drops_rows_after_the_checkpoint_and_continues_time(tmp_path: os.PathLike) -> None:
+    """A resume from the checkpoint at step 20: the interrupted run's rows after it go (they are logged again),
+    and ``time`` goes on from the last kept row instead of restarting at 0."""
+    run = str(tmp_path)
+    with open(os.path.join(run, "progress.csv"), "w") as f:
+        f.write("step,time,train/x\n10,5.0,1\n20,7.0,2\n30,9.0,3\n")
+    fn = make_progress_fn(run, total_steps=40, initial_step=20, progress_bar=False, tensorboard=False)
+    fn(30, {"train/x": 4.0})
+    fn(40, {"train/x": 5.0})
+    with open(os.path.join(run, "progress.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["step"]) for r in rows] == [10.0, 20.0, 30.0, 40.0]
+    assert [float(r["train/x"]) for r in rows] == [1.0, 2.0, 4.0, 5.0]
+    times = [float(r["time"]) for r in rows]
+    assert times[:2] == [5.0, 7.0] and 7.0 <= times[2] <= times[3] < 8.0

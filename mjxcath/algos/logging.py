@@ -67,22 +67,34 @@ class ProgressBar:
 
 
 class CSVLogger:
-    """Appends one row per call to ``<run_dir>/progress.csv``; rewrites the header when new keys appear."""
+    """Appends one row per call to ``<run_dir>/progress.csv``; rewrites the header when new keys appear.
 
-    def __init__(self, run_dir: str, filename: str = "progress.csv") -> None:
+    ``resume_step``: the run goes on from its checkpoint at that step. Rows logged after it (by the interrupted
+    process, whose later state was lost) are dropped, since the resumed run logs those steps again, and ``time``
+    goes on from the last kept row: it is the training time behind each row across resumes (the time spent on the
+    dropped rows, and between the interruption and the resume, is not counted)."""
+
+    def __init__(self, run_dir: str, filename: str = "progress.csv", resume_step: int | None = None) -> None:
         os.makedirs(run_dir, exist_ok=True)
         self.path = os.path.join(run_dir, filename)
         self._rows: list[dict[str, float]] = []
         self._keys: list[str] = ["step", "time"]
+        self._time0 = 0.0
         if os.path.exists(self.path):
             with open(self.path, newline="") as f:
                 reader = csv.DictReader(f)
                 self._keys = list(reader.fieldnames or self._keys)
                 self._rows = [{k: float(v) for k, v in r.items() if v not in ("", None)} for r in reader]
+            if resume_step is not None:
+                kept = [r for r in self._rows if r.get("step", 0.0) <= resume_step]
+                self._time0 = max((r.get("time", 0.0) for r in kept), default=0.0)
+                if len(kept) != len(self._rows):
+                    self._rows = kept
+                    self._rewrite()
         self._t0 = time.time()
 
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
-        row = {"step": float(step), "time": time.time() - self._t0, **to_floats(metrics)}
+        row = {"step": float(step), "time": self._time0 + time.time() - self._t0, **to_floats(metrics)}
         new = [k for k in row if k not in self._keys]
         self._rows.append(row)
         if new:
@@ -149,11 +161,13 @@ def make_progress_fn(
     tensorboard: bool = True,
     csv_log: bool = True,
 ) -> MultiProgress:
-    """tqdm bar + CSV + TensorBoard logging into ``run_dir`` (file loggers skipped when run_dir is None)."""
+    """tqdm bar + CSV + TensorBoard logging into ``run_dir`` (file loggers skipped when run_dir is None).
+
+    ``initial_step > 0``: a resume from the checkpoint at that step (see ``CSVLogger``'s ``resume_step``)."""
     fns: list[ProgressFn] = [ProgressBar(total_steps, initial_step, disable=not progress_bar)]
     if run_dir is not None:
         if csv_log:
-            fns.append(CSVLogger(run_dir))
+            fns.append(CSVLogger(run_dir, resume_step=initial_step if initial_step > 0 else None))
         if tensorboard:
             fns.append(TensorBoardLogger(run_dir))
     return MultiProgress(fns)
