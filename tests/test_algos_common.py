@@ -367,3 +367,19 @@ def test_csv_resume_drops_rows_after_the_checkpoint_and_continues_time(tmp_path:
     assert [float(r["train/x"]) for r in rows] == [1.0, 2.0, 4.0, 5.0]
     times = [float(r["time"]) for r in rows]
     assert times[:2] == [5.0, 7.0] and 7.0 <= times[2] <= times[3] < 8.0
+
+
+def test_atomic_open_replaces_whole_or_not_at_all(tmp_path: os.PathLike) -> None:
+    """``fileio.atomic_open``: the new content appears only on a clean exit; an error leaves the old file and no
+    temporary file behind."""
+    from mjxcath.algos.fileio import atomic_open
+
+    path = os.path.join(str(tmp_path), "f.json")
+    with atomic_open(path) as f:
+        f.write("old")
+    with pytest.raises(RuntimeError), atomic_open(path) as f:
+        f.write("half")
+        raise RuntimeError("killed mid-write")
+    with open(path) as f:
+        assert f.read() == "old"
+    assert os.listdir(str(tmp_path)) == ["f.json"]

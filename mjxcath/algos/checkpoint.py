@@ -23,6 +23,8 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from mjxcath.algos.fileio import atomic_open
+
 T = TypeVar("T")
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
@@ -58,10 +60,8 @@ def save_config(run_dir: str, config: Any, algo: str) -> str:
     """Write ``<run_dir>/config.json`` = ``{"algo": algo, "config": {...}}``; returns its path."""
     os.makedirs(run_dir, exist_ok=True)
     path = os.path.join(run_dir, CONFIG_FILE)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
+    with atomic_open(path) as f:
         json.dump({"algo": algo, "config": config_to_dict(config)}, f, indent=2, sort_keys=True)
-    os.replace(tmp, path)
     return path
 
 

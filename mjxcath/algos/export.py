@@ -17,6 +17,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from mjxcath.algos.fileio import atomic_open
 from mjxcath.algos.networks import NetworkConfig, obs_leaves
 
 FORMAT = "mjxcath-policy-v1"
@@ -80,8 +81,6 @@ def export_policy(
     arrays = {PARAM_PREFIX + k: v for k, v in flatten_params(params).items()}
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     path = path if path.endswith(".npz") else path + ".npz"
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:  # written whole, then renamed: a reader never sees half a policy.npz
+    with atomic_open(path, "wb") as f:  # a reader never sees half a policy.npz
         np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-    os.replace(tmp, path)
     return path

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from mjxcath.algos.fileio import atomic_open
+
 ProgressFn = Callable[[int, Mapping[str, Any]], None]
 
 
@@ -105,12 +107,10 @@ class CSVLogger:
                 csv.DictWriter(f, self._keys).writerow(row)
 
     def _rewrite(self) -> None:
-        tmp = self.path + ".tmp"
-        with open(tmp, "w", newline="") as f:
+        with atomic_open(self.path, newline="") as f:
             w = csv.DictWriter(f, self._keys)
             w.writeheader()
             w.writerows(self._rows)
-        os.replace(tmp, self.path)
 
     def close(self) -> None:
         """Nothing to flush (rows are written immediately)."""
