@@ -100,11 +100,12 @@ eval)
   todo() { [ -f "$1/policy.npz" ] && { [ "${EVAL_AGAIN:-0}" = 1 ] || [ ! -f "$1/eval.json" ]; }; }
   for phantom in ${PHANTOMS:-arch2 arch1}; do
     # one batch per distinct env (run_args.json): runs of another preset or budget setting get their own batch
-    for h in $(for d in runs/*_"${phantom}"_bca_s*; do todo "$d" && md5sum < "$d/run_args.json" | cut -c1-8; done | sort -u); do
-      srcs=()
-      for d in runs/*_"${phantom}"_bca_s*; do
-        todo "$d" && [ "$(md5sum < "$d/run_args.json" | cut -c1-8)" = "$h" ] && srcs+=("$d")
-      done
+    declare -A batch=()
+    for d in runs/*_"${phantom}"_bca_s*; do
+      todo "$d" && batch[$(md5sum < "$d/run_args.json" | cut -c1-8)]+="$d "
+    done
+    for h in $(printf '%s\n' "${!batch[@]}" | sort); do
+      read -ra srcs <<< "${batch[$h]}"
       tag="${phantom}_$h"
       run "${RUN_LIMIT:-400}" "eval_$tag" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_N:-100}" --out "$OUT/eval_$tag"
       for d in "${srcs[@]}"; do
@@ -117,8 +118,8 @@ eval)
   done
   media=${MEDIA:-}
   if [ "$media" = auto ]; then  # the run whose success rate is nearest 50 %: likeliest to show a success and a failure
-    media=$(python - "$OUT" <<'PY'
-import glob, json, os, sys
+    media=$(python - <<'PY'
+import glob, json, os
 rates = [(json.load(open(p))["summary"]["success_rate"], os.path.basename(os.path.dirname(p)))
          for p in glob.glob(os.path.join("runs", "*", "eval.json"))]  # every run evaluated on this machine
 print(max(((min(r, 100 - r), n) for r, n in rates if r > 0), default=(0, ""))[1])
