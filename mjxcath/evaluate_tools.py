@@ -1,7 +1,9 @@
-"""Evaluation of a deterministic policy with per-step trajectories: paper Table III metrics, filmstrips, 3-D views.
+"""Evaluation of a policy with per-step trajectories: paper Table III metrics, filmstrips, 3-D views.
 
 Pipeline:
-  1. ``load_policy(npz)`` rebuilds the JAX ``PolicyNetwork`` from an exported ``policy.npz``.
+  1. ``load_policy(npz)`` rebuilds the JAX ``PolicyNetwork`` from an exported ``policy.npz``: its deterministic
+     action (the paper's evaluation), or with ``mode="sampled"`` a draw from a PPO policy's tanh-Gaussian, as the
+     policy acted while it trained.
   2. ``rollout(env, policy_apply, params, config)`` runs ``num_episodes`` seeded episodes in parallel (one batch;
      a jitted ``lax.scan`` chunk of ``chunk`` steps, looped on the host until every episode has ended or
      ``max_steps`` steps ran) and returns a host-side ``Trajectory`` (every per-step metric, the head position,
@@ -35,8 +37,13 @@ from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_a
 from mjxcath.envs.base import Env
 
 PyTree = Any
-#: ``policy_apply(params, obs (E, ...)) -> actions (E, A)`` in [-1, 1].
-PolicyApply = Callable[[PyTree, PyTree], jax.Array]
+#: ``policy_apply(params, obs (E, ...), key) -> actions (E, A)`` in [-1, 1]; ``key`` is a fresh PRNG key per
+#: step (deterministic policies ignore it).
+PolicyApply = Callable[[PyTree, PyTree, jax.Array], jax.Array]
+#: ``load_policy`` modes: the deterministic action, or a sample of the policy's action distribution.
+POLICY_MODES = ("deterministic", "sampled")
+#: Brax's ``NormalTanhDistribution`` minimum std (PPO's ``std = softplus(std_raw) + MIN_STD``).
+MIN_STD = 1e-3
 
 
 # ----------------------------------------------------------------------------------------------- policy
@@ -52,28 +59,73 @@ def unflatten_params(flat: dict[str, np.ndarray]) -> dict[str, Any]:
     return {"params": root}
 
 
-def load_policy(path: str) -> tuple[PolicyApply, PyTree, dict[str, Any]]:
-    """Rebuild the deterministic JAX policy of a ``policy.npz`` (``mjxcath-policy-v1``).
-
-    Returns:
-      ``(policy_apply, params, meta)`` with ``policy_apply(params, obs (E, ...)) -> (E, A)`` =
-      ``tanh(PolicyNetwork(obs)[..., :A])``, the same function ``NumpyPolicy`` computes.
-    """
-    from mjxcath.algos.export import FORMAT, PARAM_PREFIX
+def read_meta(path: str) -> dict[str, Any]:
+    """The ``meta`` record of a ``policy.npz`` (format, network, action/output sizes, obs spec)."""
+    from mjxcath.algos.export import FORMAT
 
     with np.load(path, allow_pickle=False) as f:
         meta: dict[str, Any] = json.loads(str(f["meta"]))
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: not an {FORMAT} file (format {meta.get('format')!r})")
+    return meta
+
+
+def has_distribution(meta: dict[str, Any]) -> bool:
+    """Whether a ``policy.npz`` holds an action distribution: output ``[loc, std_raw]`` (``output_size == 2 A``,
+    PPO's export), not a deterministic actor alone (``output_size == A``, DDPG's)."""
+    return int(meta["output_size"]) == 2 * int(meta["action_size"])
+
+
+def sample_tanh_normal(policy_out: jax.Array, action_size: int, key: jax.Array) -> jax.Array:
+    """``tanh(loc + std * N(0, 1))`` with ``std = softplus(std_raw) + MIN_STD``, ``policy_out = [loc, std_raw]``:
+    the same draw as brax's ``NormalTanhDistribution(action_size).sample(policy_out, key)``. ``(E, 2A) -> (E, A)``."""
+    loc = policy_out[..., :action_size]
+    std = jax.nn.softplus(policy_out[..., action_size : 2 * action_size]) + MIN_STD
+    return jnp.tanh(jax.random.normal(key, std.shape) * std + loc)
+
+
+def load_policy(path: str, mode: str = "deterministic") -> tuple[PolicyApply, PyTree, dict[str, Any]]:
+    """Rebuild the JAX policy of a ``policy.npz`` (``mjxcath-policy-v1``).
+
+    Args:
+      path: the exported policy.
+      mode: ``"deterministic"``: ``tanh(PolicyNetwork(obs)[..., :A])``, the function ``NumpyPolicy`` computes;
+        ``"sampled"``: ``sample_tanh_normal`` of the output (a PPO policy only: ``has_distribution``).
+    Returns:
+      ``(policy_apply, params, meta)`` with ``policy_apply(params, obs (E, ...), key=None) -> (E, A)``
+      (``key`` is required when sampled).
+    """
+    from mjxcath.algos.export import PARAM_PREFIX
+
+    if mode not in POLICY_MODES:
+        raise ValueError(f"load_policy: mode must be one of {POLICY_MODES}, got {mode!r}")
+    meta = read_meta(path)
+    with np.load(path, allow_pickle=False) as f:
         flat = {
             k[len(PARAM_PREFIX) :]: f[k].astype(np.float32) for k in f.files if k.startswith(PARAM_PREFIX)
         }
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: not an {FORMAT} file (format {meta.get('format')!r})")
+    if mode == "sampled" and not has_distribution(meta):
+        raise ValueError(
+            f"{path}: a deterministic actor (output_size {meta['output_size']} == action_size "
+            f"{meta['action_size']}, e.g. DDPG's) has no action distribution to sample; sampled evaluation "
+            "needs a PPO policy (output [loc, std_raw], output_size == 2 * action_size)"
+        )
     net_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["network"].items()}
     network = PolicyNetwork(NetworkConfig(**net_kw), int(meta["output_size"]))
     action_size = int(meta["action_size"])
 
-    def policy_apply(params: PyTree, obs: PyTree) -> jax.Array:
-        return deterministic_action(network.apply(params, obs), action_size)
+    if mode == "sampled":
+
+        def policy_apply(params: PyTree, obs: PyTree, key: jax.Array | None = None) -> jax.Array:
+            if key is None:
+                raise ValueError("a sampled policy needs a PRNG key")
+            return sample_tanh_normal(network.apply(params, obs), action_size, key)
+
+    else:
+
+        def policy_apply(params: PyTree, obs: PyTree, key: jax.Array | None = None) -> jax.Array:
+            del key  # deterministic
+            return deterministic_action(network.apply(params, obs), action_size)
 
     return policy_apply, unflatten_params(flat), meta
 
@@ -88,7 +140,8 @@ class RolloutConfig:
     max_steps: int = 2000
     """Control steps at most per episode (paper: 2000); episodes still running then count as unfinished."""
     seed: int = 0
-    """PRNG seed of the resets (episode i uses ``split(PRNGKey(seed), num_episodes)[i]``)."""
+    """PRNG seed of the resets (episode i uses ``split(PRNGKey(seed), num_episodes)[i]``) and of a sampled
+    policy's action noise (a separate stream)."""
     chunk: int = 50
     """Steps per jitted ``lax.scan`` call; the host checks for the end of all episodes between chunks."""
     record_frames: bool = False
@@ -142,11 +195,12 @@ def combine_policies(
     ``[k * num_episodes, (k + 1) * num_episodes)`` (any mix of architectures; each is applied to its slice)."""
     applies = [a for a, _ in policies]
 
-    def apply_all(params: list[PyTree], obs: PyTree) -> jax.Array:
+    def apply_all(params: list[PyTree], obs: PyTree, key: jax.Array) -> jax.Array:
+        # one key for every slice: sampled policies draw the same noise (common random numbers across copies)
         outs = []
         for k, (apply_k, p) in enumerate(zip(applies, params, strict=True)):
             sl = jax.tree.map(lambda x, k=k: x[k * num_episodes : (k + 1) * num_episodes], obs)
-            outs.append(apply_k(p, sl))
+            outs.append(apply_k(p, sl, key))
         return jnp.concatenate(outs, axis=0)
 
     return apply_all, [p for _, p in policies]
@@ -185,12 +239,13 @@ def rollout(
     config: RolloutConfig = RolloutConfig(),
     progress: Callable[[int, int, float], None] | None = None,
 ) -> Trajectory:
-    """Run ``config.num_episodes`` deterministic episodes (times ``config.repeats``) in one batch and record them.
+    """Run ``config.num_episodes`` seeded episodes (times ``config.repeats``) in one batch and record them.
 
     Args:
       env: an mjxcath env (``reset``/``step`` contract; ``data.site_xpos`` and ``scene.head_site`` for the
         head: envs without a scene record zeros).
-      policy_apply: ``(params, obs (E, ...)) -> actions (E, A)``.
+      policy_apply: ``(params, obs (E, ...), key) -> actions (E, A)``; ``key`` is split off a stream seeded by
+        ``fold_in(PRNGKey(config.seed), 1)`` each step (the resets use ``PRNGKey(config.seed)``).
       params: the policy's params.
       config: episodes, step limit, seed, what to record.
       progress: optional ``progress(steps_done, episodes_running, elapsed_s)`` called after every chunk.
@@ -209,8 +264,10 @@ def rollout(
             return state.info["final_head"].astype(jnp.float32)
         return state.data.site_xpos[:, head_site].astype(jnp.float32)
 
-    def body(state: Any, _: None) -> tuple[Any, dict[str, Any]]:
-        nxt = batched_step(env, state, policy_apply(params, state.obs))
+    def body(carry: tuple[Any, jax.Array], _: None) -> tuple[tuple[Any, jax.Array], dict[str, Any]]:
+        state, key = carry
+        key, k_act = jax.random.split(key)
+        nxt = batched_step(env, state, policy_apply(params, state.obs, k_act))
         out: dict[str, Any] = {
             "reward": nxt.reward,
             "done": nxt.done,
@@ -223,7 +280,7 @@ def rollout(
                 out["frames"] = px
         if config.record_qpos:
             out["qpos"] = nxt.data.qpos
-        return nxt, out
+        return (nxt, key), out
 
     def reset_fn(key: jax.Array) -> Any:
         # the same keys for every copy, reset in one vmap: concatenating reset states instead would break
@@ -234,12 +291,14 @@ def rollout(
     reset = jax.jit(reset_fn)
     chunk = jax.jit(lambda s: jax.lax.scan(body, s, None, length=config.chunk))
     t0 = time.time()
-    init = state = reset(jax.random.PRNGKey(config.seed))  # ``chunk`` does not donate: ``init`` stays valid
+    init = reset(jax.random.PRNGKey(config.seed))  # ``chunk`` does not donate: ``init`` stays valid
+    # the action keys (sampled policies): a stream of their own, apart from the resets' keys
+    carry = (init, jax.random.fold_in(jax.random.PRNGKey(config.seed), 1))
     pieces: list[dict[str, Any]] = []
     ended = np.zeros((e,), bool)
     steps = 0
     while steps < config.max_steps and not ended.all():
-        state, out = chunk(state)
+        carry, out = chunk(carry)
         out = jax.device_get(out)
         pieces.append(out)
         ended |= np.asarray(out["done"]).max(axis=0) > 0

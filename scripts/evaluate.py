@@ -1,4 +1,4 @@
-"""Evaluate a trained deterministic policy like the paper's Table III (10 seeded episodes, run in one batch).
+"""Evaluate a trained policy like the paper's Table III (10 seeded episodes, run in one batch).
 
     python scripts/evaluate.py results/ddpg_arch1_bca_s0_h200_njmax2000 --episodes 10 \
         --out results/eval_ddpg_arch1_cpu --media docs/img/ddpg_arch1
@@ -15,6 +15,10 @@ Several sources of one env are evaluated in one batch of sources x episodes envs
 the same reset states (a 2000-step evaluation is latency-bound: 3 policies took 173 s on an H100, one 127 s); each
 source gets its own OUT (``--out OUT`` gives ``OUT_<run name>`` each and a combined ``OUT.md``). GPU execution is
 not bitwise reproducible: episodes of one policy can end differently in another batch (docs/RESULTS.md).
+The paper's evaluation acts with the deterministic policy (DDPG's actor, PPO's ``tanh(mean)``). ``--policy-mode
+sampled`` acts with draws from a PPO policy's tanh-Gaussian instead (as it acted while training; DDPG has no
+distribution and is refused); ``--policy-mode both`` adds, for every source with a distribution, a sampled copy
+to the batch beside the deterministic one, written to ``OUT_<name>_sampled`` (one batch, the same reset states).
 With ``--media PREFIX`` it records the agent's pixel observations and writes, for the first successful and the
 first failed episode, ``PREFIX_<success|failure>_strip.png`` (frames with their time), ``PREFIX_<...>.gif`` and,
 when MuJoCo's offscreen renderer works, ``PREFIX_<...>_3d.png`` (an oblique 3-D view of the same episode).
@@ -53,7 +57,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--max-steps", type=int, default=None, help="step limit (default: the env's max_episode_steps)"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the episodes' resets (and of sampled actions)"
+    )
+    p.add_argument(
+        "--policy-mode",
+        choices=("deterministic", "sampled", "both"),
+        default="deterministic",
+        help="deterministic action (paper), samples of a PPO policy's action distribution, or both in one batch "
+        "(sampled copies only for sources that have a distribution)",
+    )
     p.add_argument("--chunk", type=int, default=50, help="steps per jitted chunk")
     p.add_argument("--env", default="navigate")
     p.add_argument("--phantom", default="arch1")
@@ -212,18 +225,38 @@ def main(argv: list[str] | None = None) -> int:
                 f"evaluate.py: sources evaluated together must share one env; {src} has {other}, "
                 f"{args.source[0]} has {run_args}: evaluate them in separate calls"
             )
-    k = len(sources)
+    # one entry per (source, mode) evaluated: the batch holds len(entries) copies of the same reset states
+    modes = {
+        "deterministic": ("deterministic",),
+        "sampled": ("sampled",),
+        "both": ("deterministic", "sampled"),
+    }
+    entries: list[tuple[int, str]] = []
+    for i, (_, path, _, _) in enumerate(sources):
+        for mode in modes[args.policy_mode]:
+            if (
+                mode == "sampled"
+                and args.policy_mode == "both"
+                and not et.has_distribution(et.read_meta(path))
+            ):
+                continue  # "both": a deterministic actor (DDPG) is evaluated once
+            entries.append((i, mode))
+    k = len(entries)
     if k > 1 and (args.media or args.save_traj):
         raise SystemExit(
-            "evaluate.py: --media / --save-traj take one source (frames of every episode are kept)"
+            "evaluate.py: --media / --save-traj take one source and one policy mode (frames of every episode are "
+            "kept)"
         )
-    labels = [source_label(src, rd) for src, (_, _, _, rd) in zip(args.source, sources, strict=True)]
-    if len(set(labels)) < k and args.out:
-        labels = [f"{i}_{lab}" for i, lab in enumerate(labels)]
+    names = [source_label(src, rd) for src, (_, _, _, rd) in zip(args.source, sources, strict=True)]
+    if len(set(names)) < len(names) and args.out:
+        names = [f"{i}_{lab}" for i, lab in enumerate(names)]
+    labels = [names[i] + ("_sampled" if mode == "sampled" else "") for i, mode in entries]
     outs = []
-    for i, (_, policy_path, _, run_dir) in enumerate(sources):
-        out = args.out if k == 1 else (f"{args.out}_{labels[i]}" if args.out else None)
-        outs.append(out or os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval"))
+    for (i, _), label in zip(entries, labels, strict=True):
+        _, policy_path, _, run_dir = sources[i]
+        base = run_dir or os.path.dirname(os.path.abspath(policy_path))
+        own = os.path.join(base, "eval" + label[len(names[i]) :])
+        outs.append(args.out if k == 1 and args.out else (f"{args.out}_{label}" if args.out else own))
     if len(set(map(os.path.abspath, outs))) < k:
         raise SystemExit(
             "evaluate.py: two sources would write the same output (a source given twice, or two policy files in "
@@ -231,7 +264,10 @@ def main(argv: list[str] | None = None) -> int:
         )
     t_start = time.time()
     env = build_env(run_args, k * args.episodes)
-    loaded = [et.load_policy(path) for _, path, _, _ in sources]
+    try:
+        loaded = [et.load_policy(sources[i][1], mode) for i, mode in entries]
+    except ValueError as exc:
+        raise SystemExit(f"evaluate.py: {exc}") from None
     if k == 1:
         policy_apply, params, _ = loaded[0]
     else:
@@ -247,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         repeats=k,
     )
     print(
-        f"env {run_args} impl={getattr(env, 'impl', '?')} dt={env.dt}; {k} polic{'y' if k == 1 else 'ies'} x "
+        f"env {run_args} impl={getattr(env, 'impl', '?')} dt={env.dt}; {k} polic{'y' if k == 1 else 'ies'} "
+        f"({', '.join(labels)}) x "
         f"{args.episodes} episodes x <= {max_steps} steps, one batch of {cfg.batch}"
     )
 
@@ -266,12 +303,13 @@ def main(argv: list[str] | None = None) -> int:
         "run_args": run_args,
     }
     rows = []
-    for i, (_, policy_path, algo, run_dir) in enumerate(sources):
+    for j, (i, mode) in enumerate(entries):
+        _, policy_path, algo, run_dir = sources[i]
         n = args.episodes
-        traj = traj_all if k == 1 else et.select_episodes(traj_all, i * n, (i + 1) * n)
+        traj = traj_all if k == 1 else et.select_episodes(traj_all, j * n, (j + 1) * n)
         ep = et.episode_metrics(traj, float(env.dt))
         summary = et.summarize(ep)
-        rows.append((arch, algo.upper(), summary))
+        rows.append((arch, algo.upper() + (" (sampled)" if mode == "sampled" else ""), summary))
         write_result(
             args,
             env,
@@ -279,24 +317,29 @@ def main(argv: list[str] | None = None) -> int:
             ep,
             summary,
             et.markdown_table([rows[-1]]),
-            outs[i],
+            outs[j],
             {
                 **common,
                 "policy": policy_path,
+                "policy_mode": mode,
                 "algo": algo,
                 "dt": float(env.dt),
                 "max_steps": max_steps,
                 "episodes": n,
                 "seed": args.seed,
                 "batch": cfg.batch,
-                "batched_with": list(args.source) if k > 1 else [],
+                "batched_with": [
+                    args.source[b] + (" (sampled)" if m == "sampled" else "") for b, m in entries
+                ]
+                if k > 1
+                else [],
                 "rollout_wall_s": traj_all.wall_s,
                 "wall_s": wall,
             },
             run_dir,
         )
         print(
-            f"{labels[i]}: success",
+            f"{labels[j]}: success",
             ep["success"].astype(int).tolist(),
             "lengths",
             ep["length"].astype(int).tolist(),
@@ -304,10 +347,14 @@ def main(argv: list[str] | None = None) -> int:
     table = et.markdown_table(rows)
     if k > 1 and args.out:
         with open(args.out + ".md", "w") as f:
-            body = "\n".join(f"- row {i + 1}: `{src}`" for i, src in enumerate(args.source))
+            body = "\n".join(
+                f"- row {j + 1}: `{args.source[i]}`, {mode} policy" for j, (i, mode) in enumerate(entries)
+            )
             f.write(f"{table}\n\n{body}\n\nCommand: `{command}`; {wall:.0f} s wall time for the batch.\n")
     print(table)
-    print(f"evaluated {k} source(s) in {wall:.0f} s ({traj_all.wall_s:.0f} s of rollout, compile included)")
+    print(
+        f"evaluated {k} polic{'y' if k == 1 else 'ies'} in {wall:.0f} s ({traj_all.wall_s:.0f} s of rollout, compile included)"
+    )
     return 0
 
 
@@ -348,13 +395,18 @@ def write_result(
     max_steps = header["max_steps"]
     unfinished = int((ep["ended"] == 0).sum())
     notes = [
-        f"{header['episodes']} episodes, seeds split from PRNGKey({args.seed}), deterministic policy, at most "
-        f"{max_steps} control steps of {env.dt} s",
+        f"{header['episodes']} episodes, seeds split from PRNGKey({args.seed}), {header['policy_mode']} policy, "
+        f"at most {max_steps} control steps of {env.dt} s",
     ]
+    if header["policy_mode"] == "sampled":
+        notes.append(
+            "sampled policy: every step's action is a draw tanh(loc + std N(0, 1)) of the PPO policy's "
+            "distribution, as it acted while training (the paper's evaluation is deterministic)"
+        )
     if header["batched_with"]:
         notes.append(
-            f"evaluated in one batch of {header['batch']} envs with {len(header['batched_with'])} policies, each "
-            "from the same reset states"
+            f"evaluated in one batch of {header['batch']} envs with {len(header['batched_with'])} policies "
+            f"({', '.join(header['batched_with'])}), each from the same reset states"
         )
     if max_steps < int(getattr(getattr(env, "config", None), "max_episode_steps", max_steps)):
         notes.append(f"--max-steps {max_steps} is SHORTER than the env's episode limit (paper: 2000 steps)")

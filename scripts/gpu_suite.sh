@@ -4,9 +4,11 @@
 #   bash scripts/gpu_suite.sh train    # ALGO x PHANTOMS x SEEDS training runs, one after another (PARALLEL=N: N at once)
 #   bash scripts/gpu_suite.sh eval     # per phantom and env, every run in runs/ with a policy.npz evaluated in ONE
 #                                      # batch (evaluate.py, EVAL_N episodes each, default 100; a run evaluated
-#                                      # before is skipped unless EVAL_AGAIN=1); MEDIA=auto|RUN:
+#                                      # before is skipped unless EVAL_AGAIN=1; EVAL_MODE=both: PPO runs
+#                                      # also with sampled actions, as eval_sampled.json); MEDIA=auto|RUN:
 #                                      # pictures of a run (MEDIA_EPISODES, default 100)
-#                                      # (auto: the run evaluated on this machine with success nearest 50 %)
+#                                      # (auto: the run evaluated on this machine with success nearest 50 %;
+#                                      # MEDIA_MODE=sampled: a PPO run's sampled actions)
 #   bash scripts/gpu_suite.sh pack     # $OUT/* except log -> pack.tgz (15 MiB parts): few files come back
 # Environment: OUT (default ./out), COMMIT (the commit being run; the device copy has no .git), DEADLINE (seconds
 # this stage may take in all, default 570: jobs are cut so the stage ends before the call's limit; counted from
@@ -107,11 +109,13 @@ eval)
     for h in $(printf '%s\n' "${!batch[@]}" | sort); do
       read -ra srcs <<< "${batch[$h]}"
       tag="${phantom}_$h"
-      run "${RUN_LIMIT:-400}" "eval_$tag" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_N:-100}" --out "$OUT/eval_$tag"
+      mode=${EVAL_MODE:-deterministic}  # deterministic | both (sampled copies of the PPO runs beside them)
+      run "${RUN_LIMIT:-400}" "eval_$tag" python scripts/evaluate.py "${srcs[@]}" --episodes "${EVAL_N:-100}" --out "$OUT/eval_$tag" --policy-mode "$mode"
       for d in "${srcs[@]}"; do
         n=$(basename "$d"); mkdir -p "$OUT/runs/$n"
-        e="$OUT/eval_${tag}_$n"; [ ${#srcs[@]} -eq 1 ] && e="$OUT/eval_$tag"  # one source: OUT.json itself
+        e="$OUT/eval_${tag}_$n"; [ -f "$e.json" ] || e="$OUT/eval_$tag"  # one policy in the batch: OUT itself
         [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md" && cp "$e.json" "$d/eval.json"
+        [ -f "${e}_sampled.json" ] && cp "${e}_sampled.json" "$OUT/runs/$n/eval_sampled.json" && cp "${e}_sampled.md" "$OUT/runs/$n/eval_sampled.md"
         cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
       done
     done
@@ -128,7 +132,7 @@ PY
   fi
   if [ -n "$media" ] && [ -f "runs/$media/policy.npz" ]; then
     mkdir -p "$OUT/img"
-    run "${RUN_LIMIT:-400}" "media_$media" python scripts/evaluate.py "runs/$media" --episodes "${MEDIA_EPISODES:-100}" --out "$OUT/img/${media}_media_eval" --media "$OUT/img/$media"
+    run "${RUN_LIMIT:-400}" "media_$media" python scripts/evaluate.py "runs/$media" --episodes "${MEDIA_EPISODES:-100}" --out "$OUT/img/${media}_media_eval" --media "$OUT/img/$media" --policy-mode "${MEDIA_MODE:-deterministic}"
   fi
   ;;
 pack)

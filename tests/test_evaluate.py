@@ -115,8 +115,45 @@ def test_load_policy_matches_numpy_policy(tmp_path):
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-def _tiny_run(root, name: str, init_seed: int, steps: int = 6) -> str:
-    """A run directory on the tiny catheter with a random policy (params from ``init_seed``)."""
+def test_sampled_policy_draws_like_brax_tanh_normal(tmp_path):
+    """``mode="sampled"`` draws PPO's training distribution: brax's NormalTanhDistribution with the same key; the
+    deterministic mode is its ``tanh(loc)``; a deterministic actor (DDPG's export) has nothing to sample."""
+    from brax.training.distribution import NormalTanhDistribution
+
+    from mjxcath.evaluate_tools import has_distribution, read_meta, sample_tanh_normal
+
+    logits = jax.random.normal(jax.random.PRNGKey(3), (5, 4)) * 2.0
+    key = jax.random.PRNGKey(4)
+    want = NormalTanhDistribution(event_size=2).sample(logits, key)
+    np.testing.assert_allclose(sample_tanh_normal(logits, 2, key), want, atol=1e-6)
+
+    obs = np.random.default_rng(0).integers(0, 255, (3, 64, 64, 1), dtype=np.uint8)
+    params = PolicyNetwork(SMALL_NET, 4).init(jax.random.PRNGKey(1), obs[:1])
+    path = str(tmp_path / "ppo.npz")
+    export_policy(path, SMALL_NET, params, 2, obs[0], output_size=4)
+    assert has_distribution(read_meta(path))
+    out = PolicyNetwork(SMALL_NET, 4).apply(params, obs)
+    det, p, _ = load_policy(path)
+    smp, _, _ = load_policy(path, "sampled")
+    np.testing.assert_allclose(det(p, obs), np.tanh(out[:, :2]), atol=1e-5)
+    got = smp(p, obs, key)
+    np.testing.assert_allclose(got, NormalTanhDistribution(event_size=2).sample(out, key), atol=1e-5)
+    assert not np.allclose(got, det(p, obs), atol=1e-3)  # std >= 1e-3 + softplus: the draws move the action
+    assert not np.allclose(got, smp(p, obs, jax.random.PRNGKey(5)))  # and depend on the key
+    with pytest.raises(ValueError, match="needs a PRNG key"):
+        smp(p, obs)
+
+    _write_policy(str(tmp_path / "ddpg.npz"), obs[0])
+    assert not has_distribution(read_meta(str(tmp_path / "ddpg.npz")))
+    with pytest.raises(ValueError, match="no action distribution"):
+        load_policy(str(tmp_path / "ddpg.npz"), "sampled")
+    with pytest.raises(ValueError, match="mode must be one of"):
+        load_policy(path, "mean")
+
+
+def _tiny_run(root, name: str, init_seed: int, steps: int = 6, algo: str = "ddpg") -> str:
+    """A run directory on the tiny catheter with a random policy (params from ``init_seed``); ``algo="ppo"``:
+    a policy with an action distribution (output ``[loc, std_raw]``, 2 x 2 wide), as PPO exports it."""
     run = root / name
     run.mkdir(parents=True)
     env_kw = {"catheter": "tiny", "impl": "jax", "physics": "cathsim_nofluid", "max_episode_steps": steps}
@@ -129,10 +166,11 @@ def _tiny_run(root, name: str, init_seed: int, steps: int = 6) -> str:
         "env_kw": env_kw,
     }
     (run / "run_args.json").write_text(json.dumps(run_args))
-    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "config": {"seed": init_seed}}))
+    (run / "config.json").write_text(json.dumps({"algo": algo, "config": {"seed": init_seed}}))
     obs = np.zeros((64, 64, 1), np.uint8)
-    params = PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(init_seed), obs[None])
-    export_policy(str(run / "policy.npz"), SMALL_NET, params, 2, obs)
+    width = 4 if algo == "ppo" else 2
+    params = PolicyNetwork(SMALL_NET, width).init(jax.random.PRNGKey(init_seed), obs[None])
+    export_policy(str(run / "policy.npz"), SMALL_NET, params, 2, obs, output_size=width)
     return str(run)
 
 
@@ -237,7 +275,9 @@ def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
         assert evaluate.main([run, "--episodes", "2"]) == 0  # default output: RUN/eval.json
     sep = {r: json.load(open(os.path.join(r, "eval.json")))["per_episode"] for r in (a, b)}
     bat = {r: json.load(open(f"{out}_{os.path.basename(r)}.json")) for r in (a, b)}
-    assert bat[a]["batch"] == 4 and bat[a]["batched_with"] == [a, b]
+    assert (
+        bat[a]["batch"] == 4 and bat[a]["batched_with"] == [a, b] and bat[a]["policy_mode"] == "deterministic"
+    )
     for r in (a, b):
         for k in ("reward", "length", "path_length", "final_distance", "wall_force"):
             np.testing.assert_allclose(bat[r]["per_episode"][k], sep[r][k], rtol=1e-5, atol=1e-7, err_msg=k)
@@ -245,6 +285,32 @@ def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
     assert not np.allclose(sep[a]["final_distance"], sep[b]["final_distance"])
     md = open(out + ".md").read()
     assert md.count("| tube | DDPG | 2 |") == 2 and "crossed the wall %" in md
+
+
+def test_evaluate_policy_mode_both_adds_sampled_copies(tmp_path):
+    """``--policy-mode both``: a sampled copy only for the source with a distribution (PPO), written apart; it
+    equals the sampled policy evaluated alone (one noise stream per step, shared by the batch's copies)."""
+    import evaluate
+
+    a = _tiny_run(tmp_path, "run_a", 1)  # DDPG-style: deterministic only
+    b = _tiny_run(tmp_path, "run_b", 7, algo="ppo")
+    out = str(tmp_path / "both")
+    assert evaluate.main([a, b, "--episodes", "2", "--out", out, "--policy-mode", "both"]) == 0
+    assert not os.path.exists(f"{out}_run_a_sampled.json")
+    det = json.load(open(f"{out}_run_b.json"))
+    smp = json.load(open(f"{out}_run_b_sampled.json"))
+    assert det["batch"] == smp["batch"] == 6 and smp["policy_mode"] == "sampled"
+    assert smp["batched_with"] == [a, b, b + " (sampled)"] and "sampled policy" in " ".join(smp["notes"])
+    assert not np.allclose(det["per_episode"]["final_distance"], smp["per_episode"]["final_distance"])
+    assert "| tube | PPO (sampled) | 2 |" in open(out + ".md").read()
+    assert (
+        evaluate.main([b, "--episodes", "2", "--policy-mode", "sampled"]) == 0
+    )  # default out: RUN/eval_sampled
+    alone = json.load(open(os.path.join(b, "eval_sampled.json")))["per_episode"]
+    for k in ("reward", "final_distance", "path_length"):
+        np.testing.assert_allclose(alone[k], smp["per_episode"][k], rtol=1e-5, atol=1e-7, err_msg=k)
+    with pytest.raises(SystemExit, match="no action distribution"):
+        evaluate.main([a, "--episodes", "2", "--policy-mode", "sampled"])
 
 
 def test_evaluate_rejects_sources_of_different_envs(tmp_path):
@@ -307,8 +373,8 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
         obs_type="state",
         num_envs=4,
     )
-    push = lambda p, obs: jnp.broadcast_to(jnp.asarray([1.0, 0.0]), (obs.shape[0], 2)) * p
-    twist = lambda p, obs: jnp.broadcast_to(jnp.asarray([0.5, 1.0]), (obs.shape[0], 2)) * p
+    push = lambda p, obs, key: jnp.broadcast_to(jnp.asarray([1.0, 0.0]), (obs.shape[0], 2)) * p
+    twist = lambda p, obs, key: jnp.broadcast_to(jnp.asarray([0.5, 1.0]), (obs.shape[0], 2)) * p
     cfg = RolloutConfig(num_episodes=2, max_steps=4, chunk=2)
     apply_all, params = combine_policies([(push, 1.0), (twist, 1.0)], 2)
     both = rollout(env, apply_all, params, dataclasses.replace(cfg, repeats=2))
