@@ -40,6 +40,7 @@ def bench_mjx(args, batch: int) -> dict:
     import jax.numpy as jnp
 
     import mjxcath
+    from mjxcath.algos.acting import batched_reset, batched_step
 
     env = mjxcath.make(
         "navigate",
@@ -52,20 +53,20 @@ def bench_mjx(args, batch: int) -> dict:
         obs_type=args.obs,
         max_episode_steps=args.max_episode_steps,
     )
-    reset = jax.jit(jax.vmap(env.reset))
+    reset = jax.jit(lambda k: batched_reset(env, k, batch))
 
     @jax.jit
     def rollout(state, key):
         def body(carry, k):
             s = carry
             a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
+            s = batched_step(env, s, a)
             return s, (s.metrics["contact_overflow"].max(), s.metrics["num_contacts"].mean())
 
         return jax.lax.scan(body, state, jax.random.split(key, args.steps))
 
     t0 = time.perf_counter()
-    state = reset(jax.random.split(jax.random.PRNGKey(0), batch))
+    state = reset(jax.random.PRNGKey(0))
     jax.block_until_ready(state.obs)
     t_reset = time.perf_counter() - t0
     t0 = time.perf_counter()

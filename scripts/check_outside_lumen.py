@@ -11,6 +11,7 @@ import jax
 import numpy as np
 
 import mjxcath
+from mjxcath.algos.acting import batched_reset, batched_step
 from mjxcath.evaluate_tools import load_policy
 
 apply, params, meta = load_policy("results/ddpg_arch1_bca_s0_h200_njmax2000/policy.npz")
@@ -26,14 +27,14 @@ env = mjxcath.make(
 def run(state):
     def body(s, _):
         a = apply(params, s.obs)
-        s = jax.vmap(env.step)(s, a)
+        s = batched_step(env, s, a)
         return s, (s.metrics["head_outside_lumen"], s.done, s.metrics["success"], s.info["terminated"])
 
     return jax.lax.scan(body, state, None, length=T)
 
 
 t0 = time.time()
-s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), E))
+s = jax.jit(lambda k: batched_reset(env, k, E))(jax.random.PRNGKey(0))
 _, (out, done, succ, term) = run(s)
 out, done, term = map(np.asarray, (out, done, term))
 # only steps of each env's first episode

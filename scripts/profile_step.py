@@ -452,12 +452,14 @@ def time_env_and_render(env: Any, state: Any, cfg: ProfileConfig, phantom: Any) 
     import jax
     import jax.numpy as jnp
 
+    from mjxcath.algos.acting import batched_step
+
     action = jnp.tile(jnp.asarray([cfg.push, cfg.rotate], jnp.float32), (cfg.num_envs, 1))
 
     @jax.jit
     def chunk(s: Any) -> Any:
         def body(s: Any, _: None) -> tuple[Any, None]:
-            return jax.vmap(env.step)(s, action), None
+            return batched_step(env, s, action), None
 
         return jax.lax.scan(body, s, None, length=cfg.steps)[0]
 
@@ -514,6 +516,7 @@ def profile_sim(cfg: ProfileConfig, sim: str) -> dict[str, Any]:
     import numpy as np
 
     import mjxcath
+    from mjxcath.algos.acting import batched_reset
 
     overrides: dict[str, Any] = {}
     if cfg.catheter is not None:
@@ -522,7 +525,7 @@ def profile_sim(cfg: ProfileConfig, sim: str) -> dict[str, Any]:
     env = mjxcath.make(
         "navigate", phantom=cfg.phantom, sim=sim, num_envs=cfg.num_envs, impl="warp", **overrides
     )
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), cfg.num_envs))
+    state = jax.jit(lambda k: batched_reset(env, k, cfg.num_envs))(jax.random.PRNGKey(0))
     state = jax.block_until_ready(state)
     res: dict[str, Any] = {"sim": sim, "phantom": cfg.phantom, "num_envs": cfg.num_envs, "steps": cfg.steps}
     res.update(catheter=cfg.catheter or "preset's", warmup_action=[cfg.push, cfg.rotate])

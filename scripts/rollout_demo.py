@@ -30,6 +30,7 @@ def main() -> None:
     import jax.numpy as jnp
 
     import mjxcath
+    from mjxcath.algos.acting import batched_reset, batched_step
 
     gpu = jax.default_backend() == "gpu"
     if not gpu and (args.num_envs is None or args.catheter is None):
@@ -57,13 +58,13 @@ def main() -> None:
             # push, then push while rotating back and forth: a fixed, non-learned probe policy
             rot = jnp.sin(0.05 * t)
             a = jnp.broadcast_to(jnp.array([0.5, 1.0]) * jnp.stack([1.0, rot]), (n, 2)).astype(jnp.float32)
-            s = jax.vmap(env.step)(s, a)
+            s = batched_step(env, s, a)
             return s, s.metrics
 
         return jax.lax.scan(body, state, jnp.arange(steps, dtype=jnp.float32))
 
     t0 = time.perf_counter()
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    state = jax.jit(lambda k: batched_reset(env, k, n))(jax.random.PRNGKey(0))
     compiled = rollout.lower(state).compile()
     t1 = time.perf_counter()
     state, metrics = compiled(state)
