@@ -265,50 +265,39 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
 
 
 def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
-    """Two policies in one batch of 2 x 2 envs give each policy exactly its separate evaluation's episodes."""
-    import evaluate
-
-    a, b = _tiny_run(tmp_path, "run_a", 1), _tiny_run(tmp_path, "run_b", 7)
-    out = str(tmp_path / "both")
-    assert evaluate.main([a, b, "--episodes", "2", "--out", out]) == 0
-    for run in (a, b):
-        assert evaluate.main([run, "--episodes", "2"]) == 0  # default output: RUN/eval.json
-    sep = {r: json.load(open(os.path.join(r, "eval.json")))["per_episode"] for r in (a, b)}
-    bat = {r: json.load(open(f"{out}_{os.path.basename(r)}.json")) for r in (a, b)}
-    assert (
-        bat[a]["batch"] == 4 and bat[a]["batched_with"] == [a, b] and bat[a]["policy_mode"] == "deterministic"
-    )
-    for r in (a, b):
-        for k in ("reward", "length", "path_length", "final_distance", "wall_force"):
-            np.testing.assert_allclose(bat[r]["per_episode"][k], sep[r][k], rtol=1e-5, atol=1e-7, err_msg=k)
-    # the two random policies act differently (else the test could not tell the slices apart)
-    assert not np.allclose(sep[a]["final_distance"], sep[b]["final_distance"])
-    md = open(out + ".md").read()
-    assert md.count("| tube | DDPG | 2 |") == 2 and "crossed the wall %" in md
-
-
-def test_evaluate_policy_mode_both_adds_sampled_copies(tmp_path):
-    """``--policy-mode both``: a sampled copy only for the source with a distribution (PPO), written apart; it
-    equals the sampled policy evaluated alone (one noise stream per step, shared by the batch's copies)."""
+    """Policies in one batch give each policy exactly its separate evaluation's episodes: a deterministic actor
+    (DDPG-style) and, with ``--policy-mode both``, a PPO-style policy's deterministic and sampled copies (the
+    sampled copy equals the sampled policy evaluated alone: one noise stream per step, shared by the copies; the
+    deterministic actor gets no sampled copy). Three evaluate.py calls: each compiles its own program."""
     import evaluate
 
     a = _tiny_run(tmp_path, "run_a", 1)  # DDPG-style: deterministic only
     b = _tiny_run(tmp_path, "run_b", 7, algo="ppo")
     out = str(tmp_path / "both")
     assert evaluate.main([a, b, "--episodes", "2", "--out", out, "--policy-mode", "both"]) == 0
-    assert not os.path.exists(f"{out}_run_a_sampled.json")
-    det = json.load(open(f"{out}_run_b.json"))
-    smp = json.load(open(f"{out}_run_b_sampled.json"))
-    assert det["batch"] == smp["batch"] == 6 and smp["policy_mode"] == "sampled"
-    assert smp["batched_with"] == [a, b, b + " (sampled)"] and "sampled policy" in " ".join(smp["notes"])
-    assert not np.allclose(det["per_episode"]["final_distance"], smp["per_episode"]["final_distance"])
-    assert "| tube | PPO (sampled) | 2 |" in open(out + ".md").read()
-    assert (
-        evaluate.main([b, "--episodes", "2", "--policy-mode", "sampled"]) == 0
-    )  # default out: RUN/eval_sampled
-    alone = json.load(open(os.path.join(b, "eval_sampled.json")))["per_episode"]
-    for k in ("reward", "final_distance", "path_length"):
-        np.testing.assert_allclose(alone[k], smp["per_episode"][k], rtol=1e-5, atol=1e-7, err_msg=k)
+    assert evaluate.main([a, "--episodes", "2"]) == 0  # default output: RUN/eval.json
+    assert evaluate.main([b, "--episodes", "2", "--policy-mode", "sampled"]) == 0  # RUN/eval_sampled.json
+    assert not os.path.exists(f"{out}_run_a_sampled.json") and not os.path.exists(
+        os.path.join(b, "eval.json")
+    )
+    bat = {n: json.load(open(f"{out}_{n}.json")) for n in ("run_a", "run_b", "run_b_sampled")}
+    sep = {
+        "run_a": json.load(open(os.path.join(a, "eval.json"))),
+        "run_b_sampled": json.load(open(os.path.join(b, "eval_sampled.json"))),
+    }
+    assert bat["run_a"]["batch"] == 6 and bat["run_a"]["batched_with"] == [a, b, b + " (sampled)"]
+    assert bat["run_a"]["policy_mode"] == "deterministic" and bat["run_b_sampled"]["policy_mode"] == "sampled"
+    assert "sampled policy" in " ".join(bat["run_b_sampled"]["notes"])
+    for n in sep:
+        for k in ("reward", "length", "path_length", "final_distance", "wall_force"):
+            np.testing.assert_allclose(
+                bat[n]["per_episode"][k], sep[n]["per_episode"][k], rtol=1e-5, atol=1e-7, err_msg=f"{n} {k}"
+            )
+    # the slices act differently (else the test could not tell them apart), sampled unlike deterministic
+    fd = {n: bat[n]["per_episode"]["final_distance"] for n in bat}
+    assert not np.allclose(fd["run_a"], fd["run_b"]) and not np.allclose(fd["run_b"], fd["run_b_sampled"])
+    md = open(out + ".md").read()
+    assert "| tube | DDPG | 2 |" in md and "| tube | PPO (sampled) | 2 |" in md and "crossed the wall %" in md
     with pytest.raises(SystemExit, match="no action distribution"):
         evaluate.main([a, "--episodes", "2", "--policy-mode", "sampled"])
 
