@@ -231,14 +231,17 @@ def main(argv: list[str] | None = None) -> int:
         "sampled": ("sampled",),
         "both": ("deterministic", "sampled"),
     }
+
+    def meta_of(path: str) -> dict[str, Any]:
+        try:
+            return et.read_meta(path)
+        except (ValueError, OSError, KeyError) as exc:
+            raise SystemExit(f"evaluate.py: {path} is not a readable policy.npz ({exc})") from None
+
     entries: list[tuple[int, str]] = []
     for i, (_, path, _, _) in enumerate(sources):
         for mode in modes[args.policy_mode]:
-            if (
-                mode == "sampled"
-                and args.policy_mode == "both"
-                and not et.has_distribution(et.read_meta(path))
-            ):
+            if mode == "sampled" and args.policy_mode == "both" and not et.has_distribution(meta_of(path)):
                 continue  # "both": a deterministic actor (DDPG) is evaluated once
             entries.append((i, mode))
     k = len(entries)
