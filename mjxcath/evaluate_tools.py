@@ -42,8 +42,6 @@ PyTree = Any
 PolicyApply = Callable[[PyTree, PyTree, jax.Array], jax.Array]
 #: ``load_policy`` modes: the deterministic action, or a sample of the policy's action distribution.
 POLICY_MODES = ("deterministic", "sampled")
-#: Brax's ``NormalTanhDistribution`` minimum std (PPO's ``std = softplus(std_raw) + MIN_STD``).
-MIN_STD = 1e-3
 
 
 # ----------------------------------------------------------------------------------------------- policy
@@ -59,15 +57,20 @@ def unflatten_params(flat: dict[str, np.ndarray]) -> dict[str, Any]:
     return {"params": root}
 
 
-def read_meta(path: str) -> dict[str, Any]:
-    """The ``meta`` record of a ``policy.npz`` (format, network, action/output sizes, obs spec)."""
+def _checked_meta(f: Any, path: str) -> dict[str, Any]:
+    """The ``meta`` record of an open ``policy.npz``, its format checked."""
     from mjxcath.algos.export import FORMAT
 
-    with np.load(path, allow_pickle=False) as f:
-        meta: dict[str, Any] = json.loads(str(f["meta"]))
+    meta: dict[str, Any] = json.loads(str(f["meta"]))
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path}: not an {FORMAT} file (format {meta.get('format')!r})")
     return meta
+
+
+def read_meta(path: str) -> dict[str, Any]:
+    """The ``meta`` record of a ``policy.npz`` (format, network, action/output sizes, obs spec)."""
+    with np.load(path, allow_pickle=False) as f:
+        return _checked_meta(f, path)
 
 
 def has_distribution(meta: dict[str, Any]) -> bool:
@@ -77,11 +80,12 @@ def has_distribution(meta: dict[str, Any]) -> bool:
 
 
 def sample_tanh_normal(policy_out: jax.Array, action_size: int, key: jax.Array) -> jax.Array:
-    """``tanh(loc + std * N(0, 1))`` with ``std = softplus(std_raw) + MIN_STD``, ``policy_out = [loc, std_raw]``:
-    the same draw as brax's ``NormalTanhDistribution(action_size).sample(policy_out, key)``. ``(E, 2A) -> (E, A)``."""
-    loc = policy_out[..., :action_size]
-    std = jax.nn.softplus(policy_out[..., action_size : 2 * action_size]) + MIN_STD
-    return jnp.tanh(jax.random.normal(key, std.shape) * std + loc)
+    """``tanh(loc + std * N(0, 1))`` with ``std = softplus(std_raw) + 1e-3``, ``policy_out = [loc, std_raw]``:
+    brax's ``NormalTanhDistribution(action_size).sample``, the distribution PPO trains with
+    (``mjxcath.algos.ppo``). ``(E, 2A) -> (E, A)``."""
+    from brax.training.distribution import NormalTanhDistribution
+
+    return NormalTanhDistribution(event_size=action_size).sample(policy_out, key)
 
 
 def load_policy(path: str, mode: str = "deterministic") -> tuple[PolicyApply, PyTree, dict[str, Any]]:
@@ -99,8 +103,8 @@ def load_policy(path: str, mode: str = "deterministic") -> tuple[PolicyApply, Py
 
     if mode not in POLICY_MODES:
         raise ValueError(f"load_policy: mode must be one of {POLICY_MODES}, got {mode!r}")
-    meta = read_meta(path)
     with np.load(path, allow_pickle=False) as f:
+        meta = _checked_meta(f, path)
         flat = {
             k[len(PARAM_PREFIX) :]: f[k].astype(np.float32) for k in f.files if k.startswith(PARAM_PREFIX)
         }

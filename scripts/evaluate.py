@@ -253,12 +253,12 @@ def main(argv: list[str] | None = None) -> int:
     names = [source_label(src, rd) for src, (_, _, _, rd) in zip(args.source, sources, strict=True)]
     if len(set(names)) < len(names) and args.out:
         names = [f"{i}_{lab}" for i, lab in enumerate(names)]
-    labels = [names[i] + ("_sampled" if mode == "sampled" else "") for i, mode in entries]
+    suffixes = ["_sampled" if mode == "sampled" else "" for _, mode in entries]
+    labels = [names[i] + suf for (i, _), suf in zip(entries, suffixes, strict=True)]
     outs = []
-    for (i, _), label in zip(entries, labels, strict=True):
+    for (i, _), label, suf in zip(entries, labels, suffixes, strict=True):
         _, policy_path, _, run_dir = sources[i]
-        base = run_dir or os.path.dirname(os.path.abspath(policy_path))
-        own = os.path.join(base, "eval" + label[len(names[i]) :])
+        own = os.path.join(run_dir or os.path.dirname(os.path.abspath(policy_path)), "eval" + suf)
         outs.append(args.out if k == 1 and args.out else (f"{args.out}_{label}" if args.out else own))
     if len(set(map(os.path.abspath, outs))) < k:
         raise SystemExit(
