@@ -5,7 +5,8 @@
 Each RUN_DIR needs ``progress.csv`` (the last row with ``eval/success_rate`` is the run's final evaluation, made by
 the trainer with ``eval_episodes`` deterministic episodes; an ``eval.json`` written by ``scripts/evaluate.py
 RUN_DIR`` takes its place when present), ``config.json`` (``algo``, ``config``) and
-``run_args.json`` (``phantom``, ``sim``). Runs with the same algo, phantom and preset are one table row; each
+``run_args.json`` (``phantom``, ``sim``). A run with an ``eval_sampled.json`` (``evaluate.py --policy-mode both``:
+a PPO policy acting with draws from its distribution, as it did in training) adds a row ``PPO+SAMPLED``. Runs with the same algo, phantom and preset are one table row; each
 column is the mean +- std over the row's seeds of the per-run value (itself a mean over that run's evaluation
 episodes); a row of one seed shows instead the std over that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
 over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
@@ -39,15 +40,21 @@ COLUMNS: tuple[tuple[str, str, float, int], ...] = (
 )
 
 
-def final_eval(progress_csv: str) -> dict[str, float]:
-    """The last row of a progress.csv that has an evaluation (``eval/success_rate``), as floats (NaN if empty)."""
-    last: dict[str, str] | None = None
+def read_progress(progress_csv: str) -> list[dict[str, str]]:
+    """The rows of a progress.csv."""
     with open(progress_csv) as f:
-        for row in csv.DictReader(f):
-            if row.get("eval/success_rate", "") not in ("", None):
-                last = row
-    if last is None:
-        raise ValueError(f"{progress_csv} has no evaluation row (column eval/success_rate)")
+        return list(csv.DictReader(f))
+
+
+def final_eval(progress: str | list[dict[str, str]]) -> dict[str, float]:
+    """The last row of a progress.csv (a path, or its rows from ``read_progress``) that has an evaluation
+    (``eval/success_rate``), as floats (NaN if empty)."""
+    rows = read_progress(progress) if isinstance(progress, str) else progress
+    evals = [r for r in rows if r.get("eval/success_rate", "") not in ("", None)]
+    if not evals:
+        where = progress if isinstance(progress, str) else "progress.csv"
+        raise ValueError(f"{where} has no evaluation row (column eval/success_rate)")
+    last = evals[-1]
     return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
 
 
@@ -62,15 +69,14 @@ EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
 )
 
 
-def training_end(progress_csv: str) -> dict[str, float]:
-    """``step`` (the largest logged) and ``time`` of the end of training in a progress.csv.
+def training_end(progress: str | list[dict[str, str]]) -> dict[str, float]:
+    """``step`` (the largest logged) and ``time`` of the end of training in a progress.csv (a path, or its rows).
 
     ``time`` is that of the last row at the final step without an evaluation (DDPG logs the final evaluation as a
     row of its own: training wall clock, compile included, the final evaluation not); when the final step's only
     row holds an evaluation too (PPO logs both in one row) it is that row's time, and ``time_includes_eval`` is 1.
     NaN where the file has no rows."""
-    with open(progress_csv) as f:
-        rows = list(csv.DictReader(f))
+    rows = read_progress(progress) if isinstance(progress, str) else progress
     num = lambda v: float(v) if v not in ("", None) else math.nan
     steps = [num(r.get("step")) for r in rows]
     finite = [x for x in steps if math.isfinite(x)]
@@ -97,40 +103,46 @@ def eval_from_json(res: dict[str, Any]) -> tuple[dict[str, float], int]:
     return ev, int(s["episodes"])
 
 
-def read_run(run_dir: str) -> dict[str, Any]:
+def read_run(run_dir: str, sampled: bool = False) -> dict[str, Any]:
     """``{algo, phantom, sim, seed, steps, eval, eval_source}`` of one run directory.
 
     The evaluation is ``eval.json`` in the run directory when there is one (``scripts/evaluate.py RUN_DIR``,
     e.g. several runs evaluated in one batch after training without evaluation), else the trainer's final
     evaluation in ``progress.csv`` (also when eval.json's ``run_args`` differ from the run's); training wall-clock
-    time and env steps from ``training_end``."""
+    time and env steps from ``training_end``. ``sampled``: the run's ``eval_sampled.json`` instead (a PPO policy
+    acting with draws from its distribution, ``evaluate.py --policy-mode both``), as algo ``<algo>+sampled``; a
+    run without one is a ``FileNotFoundError``."""
     with open(os.path.join(run_dir, "config.json")) as f:
         cfg = json.load(f)
     with open(os.path.join(run_dir, "run_args.json")) as f:
         args = json.load(f)
     inner = cfg.get("config", cfg)
-    progress = os.path.join(run_dir, "progress.csv")
-    eval_json = os.path.join(run_dir, "eval.json")
+    rows = read_progress(os.path.join(run_dir, "progress.csv"))
+    name = "eval_sampled.json" if sampled else "eval.json"
+    eval_json = os.path.join(run_dir, name)
     evaluated = None
-    if os.path.exists(eval_json):
+    if sampled or os.path.exists(eval_json):
         with open(eval_json) as f:
             evaluated = json.load(f)
         if evaluated.get("run_args", args) != args:  # e.g. an ad hoc evaluation with another preset
+            if sampled:
+                raise ValueError(f"{eval_json} was made with other env settings than the run's")
             print(
-                f"{run_dir}: eval.json was made with other env settings ({evaluated.get('run_args')}) than the "
+                f"{run_dir}: {name} was made with other env settings ({evaluated.get('run_args')}) than the "
                 f"run's ({args}); using the trainer's evaluation",
                 file=sys.stderr,
             )
             evaluated = None
     if evaluated is not None:
         ev, episodes = eval_from_json(evaluated)
-        source = "evaluate.py"
+        source = "evaluate.py" + (" (sampled)" if sampled else "")
     else:
-        ev, episodes, source = final_eval(progress), inner.get("eval_episodes"), "trainer"
-    ev.update(training_end(progress))
+        ev, episodes, source = final_eval(rows), inner.get("eval_episodes"), "trainer"
+    ev.update(training_end(rows))
+    algo = cfg.get("algo", "?")
     return {
         "run": run_dir,
-        "algo": cfg.get("algo", "?"),
+        "algo": algo + "+sampled" if sampled else algo,
         "phantom": args.get("phantom", "?"),
         "sim": args.get("sim") or args.get("env_kw", {}).get("sim") or "default",
         "seed": inner.get("seed"),
@@ -201,6 +213,14 @@ def main(argv: list[str] | None = None) -> int:
             runs.append(read_run(d))
         except (OSError, ValueError) as e:  # a run cut before its final evaluation
             print(f"skipped {d}: {e}", file=sys.stderr)
+            continue
+        if os.path.exists(
+            os.path.join(d, "eval_sampled.json")
+        ):  # a PPO run evaluated with --policy-mode both
+            try:
+                runs.append(read_run(d, sampled=True))
+            except (OSError, ValueError) as e:
+                print(f"skipped the sampled evaluation of {d}: {e}", file=sys.stderr)
     if not runs:
         print("no run with a final evaluation", file=sys.stderr)
         return 1

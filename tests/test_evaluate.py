@@ -344,6 +344,22 @@ def test_table3_prefers_the_run_eval_json(tmp_path):
     assert row["success %"]["episode_std"] == pytest.approx(40.0)  # sqrt(0.2 * 0.8) over the 100 episodes
     assert "| -12.5 ± 2.0ᵉ |" in md and "| 100 |" in md and row["time (s), successes"]["n"] == 0
 
+    # a PPO run evaluated with --policy-mode both: a second row from eval_sampled.json beside the deterministic one
+    p = _fake_run(tmp_path, "ppo_s0", "ppo", 0, [{"step": 600, "train/episode_reward": -4}])
+    open(os.path.join(p, "eval.json"), "w").write(json.dumps({"summary": summary}))
+    sampled = dict(summary, success_rate=60.0, reward={"mean": -3.0, "std": 1.0})
+    open(os.path.join(p, "eval_sampled.json"), "w").write(json.dumps({"summary": sampled}))
+    out = str(tmp_path / "t3")
+    assert table3.main([d, p, "--out", out]) == 0
+    rows = {r["algo"]: r for r in json.load(open(out + ".json"))["rows"]}
+    assert sorted(rows) == ["ddpg", "ppo", "ppo+sampled"]
+    assert rows["ppo"]["success %"]["mean"] == pytest.approx(20.0)
+    assert rows["ppo+sampled"]["success %"]["mean"] == pytest.approx(60.0)
+    assert rows["ppo+sampled"]["eval_sources"] == ["evaluate.py (sampled)"]
+    assert "| PPO+SAMPLED |" in open(out + ".md").read()
+    with pytest.raises(FileNotFoundError):
+        table3.read_run(d, sampled=True)  # no eval_sampled.json: not silently the deterministic evaluation
+
 
 def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     """Several policies in one MuJoCo Warp batch (``repeats``): each copy equals the policy's own rollout.
