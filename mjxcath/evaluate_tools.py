@@ -177,7 +177,8 @@ class Trajectory:
     else the reset state there);
     ``head0`` (E, 3) at reset; ``frames`` (E, T + 1, H, W, C) uint8 pixel obs (index 0: reset, t + 1: after
     step t, pre-reset) or None; ``qpos`` (E, T + 1, nq) (index 0: reset; the reset state after a terminal
-    step) or None; ``mocap_pos`` (E, nmocap, 3) at reset or None; ``wall_s`` wall time of the loop (s).
+    step) or None; ``mocap_pos`` (E, nmocap, 3) at reset or None; ``actions`` (E, T, A) the policy's action of
+    step t clipped to [-1, 1] as the env applies it, or None; ``wall_s`` wall time of the loop (s).
     """
 
     reward: np.ndarray
@@ -188,6 +189,7 @@ class Trajectory:
     frames: np.ndarray | None = None
     qpos: np.ndarray | None = None
     mocap_pos: np.ndarray | None = None
+    actions: np.ndarray | None = None
     wall_s: float = 0.0
     head_final: bool = False
 
@@ -224,6 +226,7 @@ def select_episodes(traj: Trajectory, start: int, stop: int) -> Trajectory:
         frames=pick(traj.frames),
         qpos=pick(traj.qpos),
         mocap_pos=pick(traj.mocap_pos),
+        actions=pick(traj.actions),
     )
 
 
@@ -271,8 +274,11 @@ def rollout(
     def body(carry: tuple[Any, jax.Array], _: None) -> tuple[tuple[Any, jax.Array], dict[str, Any]]:
         state, key = carry
         key, k_act = jax.random.split(key)
-        nxt = batched_step(env, state, policy_apply(params, state.obs, k_act))
+        action = policy_apply(params, state.obs, k_act)
+        nxt = batched_step(env, state, action)
         out: dict[str, Any] = {
+            # as the env applies it (clipped to [-1, 1]; a non-finite entry shows as NaN here, 0 in the env)
+            "action": jnp.clip(action, -1.0, 1.0).astype(jnp.float32),
             "reward": nxt.reward,
             "done": nxt.done,
             "metrics": nxt.metrics,
@@ -330,6 +336,7 @@ def rollout(
         metrics={k: cat(lambda p, k=k: p["metrics"][k]).astype(np.float64) for k in pieces[0]["metrics"]},
         head=cat(lambda p: p["head"]).astype(np.float64),
         head0=head0.astype(np.float64),
+        actions=cat(lambda p: p["action"]).astype(np.float64),
         frames=frames,
         qpos=qpos,
         mocap_pos=mocap,
@@ -357,7 +364,9 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     ``force_proxy_max``, ``num_contacts`` (mean), ``path_length`` (m, head displacement summed over the steps
     before the terminal one, see the module docstring), ``final_distance`` and ``min_distance`` (m),
     ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1), and where the env reports
-    ``head_outside_lumen``: ``outside_lumen`` (0/1: > 0.5 on some step: the wire went through the vessel wall).
+    ``head_outside_lumen``: ``outside_lumen`` (0/1: > 0.5 on some step: the wire went through the vessel wall);
+    where the trajectory has ``actions``: ``action{j}_mean`` and ``action{j}_abs`` (mean over the episode's steps
+    of action j and of its magnitude; for ``navigate`` j = 0 push (+) / pull (-), j = 1 rotate).
     """
     a = active_mask(traj.done)
     af = a.astype(np.float64)
@@ -409,6 +418,11 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
         out["outside_lumen"] = (
             (np.where(a, m["head_outside_lumen"], 0.0) > 0.5).any(axis=1).astype(np.float64)
         )
+    if traj.actions is not None:
+        act = np.asarray(traj.actions, np.float64)
+        for j in range(act.shape[-1]):
+            out[f"action{j}_mean"] = (af * act[..., j]).sum(axis=1) / n
+            out[f"action{j}_abs"] = (af * np.abs(act[..., j])).sum(axis=1) / n
     return out
 
 

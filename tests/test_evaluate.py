@@ -84,6 +84,14 @@ def test_episode_metrics_hand_computed():
     np.testing.assert_allclose(ep["force_proxy"], [2.0, 1.0])
     np.testing.assert_allclose(ep["final_distance"], [0.007, 0.1])
     np.testing.assert_allclose(ep["min_distance"], [0.007, 0.1])
+    assert "action0_mean" not in ep  # no actions recorded
+    # actions (E, T, A): means over the episode's steps only (step 3 of episode 0 is after its end)
+    acts = np.array([[[1, -1], [0.5, -1], [0, 1], [-1, 1]], [[-1, 0], [-1, 0], [1, 0], [0.2, 0.5]]], float)
+    ep_a = episode_metrics(dataclasses.replace(_synthetic(), actions=acts), DT)
+    np.testing.assert_allclose(ep_a["action0_mean"], [0.5, -0.2])
+    np.testing.assert_allclose(ep_a["action1_mean"], [-1 / 3, 0.125])
+    np.testing.assert_allclose(ep_a["action0_abs"], [0.5, 0.8])
+    np.testing.assert_allclose(ep_a["action1_abs"], [1.0, 0.125])
 
     s = summarize(ep)
     assert s["success_rate"] == 50.0 and s["episodes"] == 2
@@ -389,7 +397,11 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
         got = select_episodes(both, 2 * k, 2 * k + 2)
         np.testing.assert_allclose(got.head, alone.head, atol=1e-6)
         np.testing.assert_allclose(got.head0, alone.head0, atol=1e-7)
+        np.testing.assert_array_equal(got.actions, alone.actions)
     assert not np.allclose(both.head[:2], both.head[2:])  # the two policies moved the wire differently
+    assert both.actions.shape == (4, 4, 2)  # the actions applied: each copy's own
+    np.testing.assert_array_equal(both.actions[:2], np.broadcast_to([1.0, 0.0], (2, 4, 2)))
+    np.testing.assert_array_equal(both.actions[2:], np.broadcast_to([0.5, 1.0], (2, 4, 2)))
 
 
 def test_table3_training_end_and_mismatched_eval_json(tmp_path):
