@@ -8,6 +8,7 @@ import json
 import math
 import os
 import sys
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -272,23 +273,49 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     assert json.load(open(out + ".json"))["rows"][0]["seeds"] == [0, 1]
 
 
-def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
-    """Policies in one batch give each policy exactly its separate evaluation's episodes: a deterministic actor
-    (DDPG-style) and, with ``--policy-mode both``, a PPO-style policy's deterministic and sampled copies (the
-    sampled copy equals the sampled policy evaluated alone: one noise stream per step, shared by the copies; the
-    deterministic actor gets no sampled copy). Three evaluate.py calls: each compiles its own program."""
+def _batch_of_sources(tmp_path) -> tuple[str, str, str, dict[str, Any]]:
+    """One evaluate.py call over a DDPG-style run and a PPO-style run with ``--policy-mode both``: its outputs."""
     import evaluate
 
     a = _tiny_run(tmp_path, "run_a", 1)  # DDPG-style: deterministic only
     b = _tiny_run(tmp_path, "run_b", 7, algo="ppo")
     out = str(tmp_path / "both")
     assert evaluate.main([a, b, "--episodes", "2", "--out", out, "--policy-mode", "both"]) == 0
+    bat = {n: json.load(open(f"{out}_{n}.json")) for n in ("run_a", "run_b", "run_b_sampled")}
+    return a, b, out, bat
+
+
+def test_evaluate_several_sources_in_one_batch(tmp_path):
+    """``--policy-mode both`` over a deterministic actor (DDPG-style) and a PPO-style policy: one batch, one
+    output per source and a sampled copy of the PPO source only, each slice acting on its own (its equality with
+    separate evaluations: the slow test below; at rollout level: the MuJoCo Warp batching test)."""
+    a, b, out, bat = _batch_of_sources(tmp_path)
+    assert not os.path.exists(f"{out}_run_a_sampled.json")
+    assert bat["run_a"]["batch"] == 6 and bat["run_a"]["batched_with"] == [a, b, b + " (sampled)"]
+    assert bat["run_a"]["policy_mode"] == "deterministic" and bat["run_b_sampled"]["policy_mode"] == "sampled"
+    assert "sampled policy" in " ".join(bat["run_b_sampled"]["notes"])
+    fd = {n: bat[n]["per_episode"]["final_distance"] for n in bat}
+    assert not np.allclose(fd["run_a"], fd["run_b"]) and not np.allclose(fd["run_b"], fd["run_b_sampled"])
+    for n in bat:  # the applied actions' per-episode means reach the JSON
+        assert {"action0_mean", "action1_mean", "action0_abs", "action1_abs"} <= set(bat[n]["summary"])
+        assert len(bat[n]["per_episode"]["action1_abs"]) == 2
+    md = open(out + ".md").read()
+    assert "| tube | DDPG | 2 |" in md and "| tube | PPO (sampled) | 2 |" in md and "crossed the wall %" in md
+
+
+@pytest.mark.slow
+def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
+    """Policies in one batch give each policy exactly its separate evaluation's episodes: a deterministic actor
+    (DDPG-style) and, with ``--policy-mode both``, a PPO-style policy's deterministic and sampled copies (the
+    sampled copy equals the sampled policy evaluated alone: one noise stream per step, shared by the copies; the
+    deterministic actor gets no sampled copy). Three evaluate.py calls: each compiles its own program (~4 min on
+    2 CPU cores, hence slow)."""
+    import evaluate
+
+    a, b, out, bat = _batch_of_sources(tmp_path)
     assert evaluate.main([a, "--episodes", "2"]) == 0  # default output: RUN/eval.json
     assert evaluate.main([b, "--episodes", "2", "--policy-mode", "sampled"]) == 0  # RUN/eval_sampled.json
-    assert not os.path.exists(f"{out}_run_a_sampled.json") and not os.path.exists(
-        os.path.join(b, "eval.json")
-    )
-    bat = {n: json.load(open(f"{out}_{n}.json")) for n in ("run_a", "run_b", "run_b_sampled")}
+    assert not os.path.exists(os.path.join(b, "eval.json"))
     sep = {
         "run_a": json.load(open(os.path.join(a, "eval.json"))),
         "run_b_sampled": json.load(open(os.path.join(b, "eval_sampled.json"))),
@@ -375,7 +402,13 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     MuJoCo Warp's contact arrays have a leading dim summed over the batch, so the copies must be reset in one
     vmap (concatenating reset states fails with "does not match naconmax"), as on the GPU."""
     import mjxcath
-    from mjxcath.evaluate_tools import RolloutConfig, combine_policies, rollout, select_episodes
+    from mjxcath.evaluate_tools import (
+        RolloutConfig,
+        combine_policies,
+        rollout,
+        sample_tanh_normal,
+        select_episodes,
+    )
 
     env = mjxcath.make(
         "navigate",
@@ -388,20 +421,29 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     )
     push = lambda p, obs, key: jnp.broadcast_to(jnp.asarray([1.0, 0.0]), (obs.shape[0], 2)) * p
     twist = lambda p, obs, key: jnp.broadcast_to(jnp.asarray([0.5, 1.0]), (obs.shape[0], 2)) * p
+    # a sampled policy (PPO-style): draws of brax's tanh-normal around [0.5, 0] with std ~0.7, per step key
+    out = lambda p: jnp.asarray([0.5, 0.0, 0.0, 0.0]) * p
+    sampled = lambda p, obs, key: sample_tanh_normal(jnp.broadcast_to(out(p), (obs.shape[0], 4)), 2, key)
+    policies = [(push, 1.0), (twist, 1.0), (sampled, 1.0)]
     cfg = RolloutConfig(num_episodes=2, max_steps=4, chunk=2)
-    apply_all, params = combine_policies([(push, 1.0), (twist, 1.0)], 2)
-    both = rollout(env, apply_all, params, dataclasses.replace(cfg, repeats=2))
-    assert both.head.shape[:2] == (4, 4)
-    for k, (apply, p) in enumerate(((push, 1.0), (twist, 1.0))):
-        alone = rollout(env, apply, p, cfg)
+    apply_all, params = combine_policies(policies, 2)
+    both = rollout(env, apply_all, params, dataclasses.replace(cfg, repeats=3))
+    assert both.head.shape[:2] == (6, 4)
+    for k, (apply, p) in enumerate(policies):
+        alone = rollout(
+            env, apply, p, cfg
+        )  # the sampled copy alone draws the same noise: one stream per step
         got = select_episodes(both, 2 * k, 2 * k + 2)
         np.testing.assert_allclose(got.head, alone.head, atol=1e-6)
         np.testing.assert_allclose(got.head0, alone.head0, atol=1e-7)
-        np.testing.assert_array_equal(got.actions, alone.actions)
-    assert not np.allclose(both.head[:2], both.head[2:])  # the two policies moved the wire differently
-    assert both.actions.shape == (4, 4, 2)  # the actions applied: each copy's own
+        np.testing.assert_allclose(got.actions, alone.actions, atol=1e-7)
+    assert not np.allclose(both.head[:2], both.head[2:4])  # the two policies moved the wire differently
+    assert both.actions.shape == (6, 4, 2)  # the actions applied: each copy's own
     np.testing.assert_array_equal(both.actions[:2], np.broadcast_to([1.0, 0.0], (2, 4, 2)))
-    np.testing.assert_array_equal(both.actions[2:], np.broadcast_to([0.5, 1.0], (2, 4, 2)))
+    np.testing.assert_array_equal(both.actions[2:4], np.broadcast_to([0.5, 1.0], (2, 4, 2)))
+    draws = both.actions[4:]
+    assert np.unique(draws[..., 0]).size == draws[..., 0].size  # a fresh draw per env and step
+    assert np.all(np.abs(draws) < 1)
 
 
 def test_table3_training_end_and_mismatched_eval_json(tmp_path):
