@@ -56,8 +56,7 @@ bench)
 train)
   sim=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}
   algo=${ALGO:-ddpg}
-  extra=()
-  [ "$algo" = ddpg ] && extra=(--updates-per-iteration 8)
+  # DDPG: the package default of 8 updates per iteration (DDPGConfig), the setting of every reported run
   train_job() {  # train_job NAME PHANTOM SEED: one training run, then what came back of it so far
     local name=$1 phantom=$2 seed=$3
     if ls runs/"$name"/checkpoints 2> /dev/null | grep -qx '[0-9]*'; then  # cut in an earlier call: resume
@@ -68,7 +67,7 @@ train)
       run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
         --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
         --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
-        --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" "${extra[@]}" ${EXTRA:-}
+        --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" ${EXTRA:-}
     fi
     # policy.npz is ~20 MB: only with FETCH_POLICIES=1 (the 64 MiB a call brings back)
     [ -d "runs/$name" ] || return 0  # skipped (deadline): nothing to bring back
