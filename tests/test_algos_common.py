@@ -383,3 +383,29 @@ def test_atomic_open_replaces_whole_or_not_at_all(tmp_path: os.PathLike) -> None
     with open(path) as f:
         assert f.read() == "old"
     assert os.listdir(str(tmp_path)) == ["f.json"]
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "ppo"])
+def test_learner_configs_share_train_config_fields_and_checks(algo: str) -> None:
+    """DDPG's and PPO's configs extend ``TrainConfig``: its fields, its checks (with a clear message), their own
+    defaults for shared fields, and a JSON round trip that keeps the subclass."""
+    import importlib
+
+    from mjxcath.algos.config import TrainConfig
+
+    cls = importlib.import_module(f"mjxcath.algos.{algo}").CONFIG_CLASS
+    assert issubclass(cls, TrainConfig)
+    shared = {f.name for f in dataclasses.fields(TrainConfig)}
+    assert shared <= {f.name for f in dataclasses.fields(cls)}
+    assert cls().num_envs == {"ddpg": 1024, "ppo": 256}[algo]  # the learner's own default of a shared field
+    for bad, msg in (
+        ({"num_envs": 0}, "num_envs must be >= 1"),
+        ({"num_devices": -1}, "num_devices must be >= 0"),
+        ({"eval_episodes": -1}, "eval_episodes must be >= 0"),
+        ({"num_envs": 6, "num_devices": 4}, "divisible"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            cls(**bad)
+    cfg = cls(seed=3, num_envs=8, eval_every=7)
+    back = config_from_dict(cls, config_to_dict(cfg))
+    assert type(back) is cls and back == cfg

@@ -1,6 +1,8 @@
 """Learners for mjxcath (DDPG, PPO) and the pieces they share.
 
 Shared, algorithm-agnostic modules:
+  * ``config``: ``TrainConfig``, the fields and checks every learner's frozen config dataclass extends (seed,
+    budget, devices, evaluation, checkpoints).
   * ``networks``: ``NetworkConfig``, ``NatureCNN``, ``MLP``, ``ObsEncoder`` (uint8 leaf -> CNN with /255,
     float leaf -> MLP or identity, dict -> concat), ``PolicyNetwork`` (deterministic action =
     ``tanh(out[..., :A])``), ``QNetwork``, ``ValueNetwork``.

@@ -29,6 +29,7 @@ from flax import struct
 
 from mjxcath.algos import acting, replay, sharding
 from mjxcath.algos.checkpoint import Checkpointer, load_config, save_config
+from mjxcath.algos.config import TrainConfig
 from mjxcath.algos.evaluation import make_evaluator
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, QNetwork, dummy_obs
@@ -39,20 +40,10 @@ ALGO = "ddpg"
 
 
 @dataclasses.dataclass(frozen=True)
-class DDPGConfig:
-    """DDPG hyper-parameters. Step counts are env steps summed over all parallel envs."""
+class DDPGConfig(TrainConfig):
+    """DDPG hyper-parameters; seed, budget, devices, evaluation and checkpoints: ``TrainConfig``. Step counts are
+    env steps summed over all parallel envs."""
 
-    seed: int = 0
-    """PRNG seed; a run is deterministic for a seed."""
-    total_steps: int = 600_000
-    """Env steps to train for (rounded up to whole iterations)."""
-    num_envs: int = 1024
-    """Parallel environments."""
-    num_devices: int = 1
-    """Devices to split the env batch across; 0 = all local devices (num_envs must be divisible by it)."""
-    mesh_always: bool = False
-    """Place the training state on a device mesh and jit with shardings even on one device: the data-parallel
-    code path of ``num_devices > 1``, runnable (and checkable) on a single GPU."""
     unroll_length: int = 1
     """Env steps per env per training iteration."""
     updates_per_iteration: int = 8
@@ -102,27 +93,13 @@ class DDPGConfig:
     """Env steps between logs (one jitted call covers this many steps)."""
     eval_every: int = 50_000
     """Env steps between evaluations (0 = only at the end)."""
-    eval_episodes: int = 10
-    """Parallel deterministic-policy evaluation episodes (0 = no evaluation during training: evaluate the
-    exported policy afterwards, e.g. several runs in one batch with ``scripts/evaluate.py``)."""
-    eval_max_steps: int = 2000
-    """Step limit of an evaluation episode."""
-    checkpoint_every: int = 100_000
-    """Env steps between checkpoints (0 = only at the end); needs a run_dir."""
-    checkpoints_to_keep: int = 3
-    """Newest checkpoints kept on disk."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.noise_type not in ("gaussian", "ou"):
             raise ValueError(f"noise_type must be 'gaussian' or 'ou', got {self.noise_type!r}")
-        if self.n_step < 1 or self.unroll_length < 1 or self.num_envs < 1:
-            raise ValueError("n_step, unroll_length and num_envs must be >= 1")
-        if self.num_devices < 0:
-            raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
-        if self.num_devices > 0:
-            sharding.check_divisible(self.num_envs, self.num_devices)
-        if self.eval_episodes < 0:
-            raise ValueError(f"eval_episodes must be >= 0 (0 = no evaluation), got {self.eval_episodes}")
+        if self.n_step < 1 or self.unroll_length < 1:
+            raise ValueError("n_step and unroll_length must be >= 1")
 
     @property
     def steps_per_iteration(self) -> int:

@@ -39,6 +39,7 @@ from flax import struct
 from mjxcath.algos import acting, checkpoint, evaluation, export, sharding
 from mjxcath.algos import logging as algo_logging
 from mjxcath.algos import networks as shared_networks
+from mjxcath.algos.config import TrainConfig
 from mjxcath.algos.logging import ProgressFn
 from mjxcath.algos.networks import NetworkConfig
 from mjxcath.envs.base import Env, Observation, State
@@ -49,20 +50,12 @@ Metrics = dict[str, jax.Array]
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyper-parameters (defaults follow the paper: lr 3e-4, 600k steps, NatureCNN from images)."""
+class PPOConfig(TrainConfig):
+    """PPO hyper-parameters (defaults follow the paper: lr 3e-4, 600k steps, NatureCNN from images); seed,
+    budget, devices, evaluation and checkpoints: ``TrainConfig``."""
 
-    seed: int = 0
-    """PRNG seed; a run is deterministic for a seed."""
-    total_steps: int = 600_000
-    """Environment steps (summed over envs) to train for; rounded up to whole iterations."""
     num_envs: int = 256
     """Vectorised environments stepped together."""
-    num_devices: int = 1
-    """Devices to split the env batch across; 0 = all local devices (num_envs must be divisible by it)."""
-    mesh_always: bool = False
-    """Place the training state on a device mesh and jit with shardings even on one device: the data-parallel
-    code path of ``num_devices > 1``, runnable (and checkable) on a single GPU."""
     unroll_length: int = 32
     """Steps per env per iteration; an iteration collects ``num_envs * unroll_length`` transitions."""
     num_minibatches: int = 8
@@ -95,17 +88,6 @@ class PPOConfig:
     """Value architecture (its own encoder)."""
     init_noise_std: float = 1.0
     """Initial std of the pre-tanh Gaussian (softplus offset of the std logits at init)."""
-    eval_every: int = 100_000
-    """Env steps between evaluations of the deterministic policy on ``eval_env`` (0 = only at the end)."""
-    eval_episodes: int = 10
-    """Episodes per evaluation (paper: 10), run in parallel (0 = no evaluation during training: evaluate the
-    exported policy afterwards, e.g. several runs in one batch with ``scripts/evaluate.py``)."""
-    eval_max_steps: int = 2000
-    """Cap on the steps of an evaluation episode (the env's own time limit normally ends it first)."""
-    checkpoint_every: int = 100_000
-    """Env steps between checkpoints of the full training state (0 = only at the end); needs a run_dir."""
-    checkpoints_to_keep: int = 3
-    """Newest checkpoints kept on disk."""
 
     @property
     def batch_size(self) -> int:
@@ -123,14 +105,9 @@ class PPOConfig:
         return max(1, math.ceil(self.total_steps / self.batch_size))
 
     def __post_init__(self) -> None:
-        if min(self.num_envs, self.unroll_length, self.num_minibatches, self.num_epochs) < 1:
-            raise ValueError("num_envs, unroll_length, num_minibatches and num_epochs must be >= 1")
-        if self.num_devices < 0:
-            raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
-        if self.num_devices > 0:
-            sharding.check_divisible(self.num_envs, self.num_devices)
-        if self.eval_episodes < 0:
-            raise ValueError(f"eval_episodes must be >= 0 (0 = no evaluation), got {self.eval_episodes}")
+        super().__post_init__()
+        if min(self.unroll_length, self.num_minibatches, self.num_epochs) < 1:
+            raise ValueError("unroll_length, num_minibatches and num_epochs must be >= 1")
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"num_envs * unroll_length = {self.batch_size} is not divisible by "
