@@ -6,10 +6,11 @@ Each RUN_DIR needs ``progress.csv`` (the last row with ``eval/success_rate`` is 
 the trainer with ``eval_episodes`` deterministic episodes; an ``eval.json`` written by ``scripts/evaluate.py
 RUN_DIR`` takes its place when present), ``config.json`` (``algo``, ``config``) and
 ``run_args.json`` (``phantom``, ``sim``). A run with an ``eval_sampled.json`` (``evaluate.py --policy-mode both``:
-a PPO policy acting with draws from its distribution, as it did in training) adds a row ``PPO+SAMPLED``. Runs with the same algo, phantom and preset are one table row; each
-column is the mean +- std over the row's seeds of the per-run value (itself a mean over that run's evaluation
-episodes); a row of one seed shows instead the std over that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over the wire's wall contacts, averaged
-over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
+a PPO policy acting with draws from its distribution, as it did in training) adds a row ``PPO+SAMPLED``. Runs
+with the same algo, phantom and preset are one table row; each column is the mean +- std over the row's seeds of
+the per-run value (itself a mean over that run's evaluation episodes); a row of one seed shows instead the std over
+that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over
+the wire's wall contacts, averaged over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
 target (s) over successful episodes; share of episodes whose head left the lumen (wall crossing; a success with a
 crossing is not a valid navigation); training wall-clock time (s, compile included; the final evaluation not, unless
 the trainer logged it in the training's last row, as PPO does: see ``training_end``). Writes OUT.md and OUT.json.
