@@ -10,10 +10,11 @@ a PPO policy acting with draws from its distribution, as it did in training) add
 with the same algo, phantom and preset are one table row; each column is the mean +- std over the row's seeds of
 the per-run value (itself a mean over that run's evaluation episodes); a row of one seed shows instead the std over
 that run's evaluation episodes, marked ``ᵉ``. Columns: episode reward; mean wall force (N; per step, summed over
-the wire's wall contacts, averaged over the episode); max single-contact force (N; per-episode maximum); CathSim's force proxy; success %; time to
-target (s) over successful episodes; share of episodes whose head left the lumen (wall crossing; a success with a
-crossing is not a valid navigation); training wall-clock time (s, compile included; the final evaluation not, unless
-the trainer logged it in the training's last row, as PPO does: see ``training_end``). Writes OUT.md and OUT.json.
+the wire's wall contacts, averaged over the episode); max single-contact force (N; per-episode maximum); CathSim's
+force proxy; success %; time to target (s) over successful episodes; share of episodes whose head left the lumen
+(wall crossing; a success with a crossing is not a valid navigation); training wall-clock time (s, compile
+included; the final evaluation not, unless the trainer logged it in the training's last row, as PPO does: see
+``training_end``). Writes OUT.md and OUT.json.
 """
 
 from __future__ import annotations
@@ -47,14 +48,12 @@ def read_progress(progress_csv: str) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def final_eval(progress: str | list[dict[str, str]]) -> dict[str, float]:
-    """The last row of a progress.csv (a path, or its rows from ``read_progress``) that has an evaluation
-    (``eval/success_rate``), as floats (NaN if empty)."""
-    rows = read_progress(progress) if isinstance(progress, str) else progress
+def final_eval(rows: list[dict[str, str]]) -> dict[str, float]:
+    """The last of a progress.csv's rows (``read_progress``) that has an evaluation (``eval/success_rate``), as
+    floats (NaN if empty)."""
     evals = [r for r in rows if r.get("eval/success_rate", "") not in ("", None)]
     if not evals:
-        where = progress if isinstance(progress, str) else "progress.csv"
-        raise ValueError(f"{where} has no evaluation row (column eval/success_rate)")
+        raise ValueError("progress.csv has no evaluation row (column eval/success_rate)")
     last = evals[-1]
     return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
 
@@ -70,14 +69,14 @@ EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
 )
 
 
-def training_end(progress: str | list[dict[str, str]]) -> dict[str, float]:
-    """``step`` (the largest logged) and ``time`` of the end of training in a progress.csv (a path, or its rows).
+def training_end(rows: list[dict[str, str]]) -> dict[str, float]:
+    """``step`` (the largest logged) and ``time`` of the end of training in a progress.csv's rows
+    (``read_progress``).
 
     ``time`` is that of the last row at the final step without an evaluation (DDPG logs the final evaluation as a
     row of its own: training wall clock, compile included, the final evaluation not); when the final step's only
     row holds an evaluation too (PPO logs both in one row) it is that row's time, and ``time_includes_eval`` is 1.
     NaN where the file has no rows."""
-    rows = read_progress(progress) if isinstance(progress, str) else progress
     num = lambda v: float(v) if v not in ("", None) else math.nan
     steps = [num(r.get("step")) for r in rows]
     finite = [x for x in steps if math.isfinite(x)]
@@ -104,8 +103,21 @@ def eval_from_json(res: dict[str, Any]) -> tuple[dict[str, float], int]:
     return ev, int(s["episodes"])
 
 
-def read_run(run_dir: str, sampled: bool = False) -> dict[str, Any]:
-    """``{algo, phantom, sim, seed, steps, eval, eval_source}`` of one run directory.
+RunFiles = tuple[dict[str, Any], dict[str, Any], list[dict[str, str]]]
+
+
+def read_run_files(run_dir: str) -> RunFiles:
+    """``config.json``, ``run_args.json`` and the rows of ``progress.csv`` of a run directory."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    with open(os.path.join(run_dir, "run_args.json")) as f:
+        args = json.load(f)
+    return cfg, args, read_progress(os.path.join(run_dir, "progress.csv"))
+
+
+def read_run(run_dir: str, sampled: bool = False, files: RunFiles | None = None) -> dict[str, Any]:
+    """``{algo, phantom, sim, seed, steps, eval, eval_source}`` of one run directory (``files``: its
+    ``read_run_files``, when already read).
 
     The evaluation is ``eval.json`` in the run directory when there is one (``scripts/evaluate.py RUN_DIR``,
     e.g. several runs evaluated in one batch after training without evaluation), else the trainer's final
@@ -113,12 +125,8 @@ def read_run(run_dir: str, sampled: bool = False) -> dict[str, Any]:
     time and env steps from ``training_end``. ``sampled``: the run's ``eval_sampled.json`` instead (a PPO policy
     acting with draws from its distribution, ``evaluate.py --policy-mode both``), as algo ``<algo>+sampled``; a
     run without one is a ``FileNotFoundError``."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = json.load(f)
-    with open(os.path.join(run_dir, "run_args.json")) as f:
-        args = json.load(f)
+    cfg, args, rows = files or read_run_files(run_dir)
     inner = cfg.get("config", cfg)
-    rows = read_progress(os.path.join(run_dir, "progress.csv"))
     name = "eval_sampled.json" if sampled else "eval.json"
     eval_json = os.path.join(run_dir, name)
     evaluated = None
@@ -211,15 +219,15 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     for d in a.runs:
         try:
-            runs.append(read_run(d))
+            files = read_run_files(d)
+            runs.append(read_run(d, files=files))
         except (OSError, ValueError) as e:  # a run cut before its final evaluation
             print(f"skipped {d}: {e}", file=sys.stderr)
             continue
-        if os.path.exists(
-            os.path.join(d, "eval_sampled.json")
-        ):  # a PPO run evaluated with --policy-mode both
+        # a PPO run evaluated with --policy-mode both: its sampled evaluation, a row of its own
+        if os.path.exists(os.path.join(d, "eval_sampled.json")):
             try:
-                runs.append(read_run(d, sampled=True))
+                runs.append(read_run(d, sampled=True, files=files))
             except (OSError, ValueError) as e:
                 print(f"skipped the sampled evaluation of {d}: {e}", file=sys.stderr)
     if not runs:

@@ -259,7 +259,8 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     c = _fake_run(
         tmp_path, "ppo_s0", "ppo", 0, [{"step": 30, "train/episode_reward": -3}]
     )  # no eval: skipped
-    assert table3.final_eval(os.path.join(a, "progress.csv"))["eval/success_rate"] == 0.5  # the last eval row
+    rows_a = table3.read_progress(os.path.join(a, "progress.csv"))
+    assert table3.final_eval(rows_a)["eval/success_rate"] == 0.5  # the last eval row
     runs = [table3.read_run(d) for d in (a, b)]
     md, rows = table3.table(runs)
     (row,) = rows
@@ -430,9 +431,8 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     both = rollout(env, apply_all, params, dataclasses.replace(cfg, repeats=3))
     assert both.head.shape[:2] == (6, 4)
     for k, (apply, p) in enumerate(policies):
-        alone = rollout(
-            env, apply, p, cfg
-        )  # the sampled copy alone draws the same noise: one stream per step
+        # the sampled copy alone draws the same noise: one stream per step
+        alone = rollout(env, apply, p, cfg)
         got = select_episodes(both, 2 * k, 2 * k + 2)
         np.testing.assert_allclose(got.head, alone.head, atol=1e-6)
         np.testing.assert_allclose(got.head0, alone.head0, atol=1e-7)
@@ -453,11 +453,13 @@ def test_table3_training_end_and_mismatched_eval_json(tmp_path):
 
     p = tmp_path / "progress.csv"
     p.write_text("step,time,eval/success_rate\n10,1.0,\n20,2.0,\n20,3.5,0.5\n")  # DDPG: final eval row apart
-    assert table3.training_end(str(p)) == {"step": 20.0, "time": 2.0, "time_includes_eval": 0.0}
+    end = table3.training_end(table3.read_progress(str(p)))
+    assert end == {"step": 20.0, "time": 2.0, "time_includes_eval": 0.0}
     p.write_text(
         "step,time,eval/success_rate\n10,1.0,\n20,3.5,0.5\n"
     )  # PPO: the last iteration's row has both
-    assert table3.training_end(str(p)) == {"step": 20.0, "time": 3.5, "time_includes_eval": 1.0}
+    end = table3.training_end(table3.read_progress(str(p)))
+    assert end == {"step": 20.0, "time": 3.5, "time_includes_eval": 1.0}
     d = _fake_run(
         tmp_path, "ppo_s0", "ppo", 0, [{"step": 30, "eval/success_rate": 0.25}]
     )  # one row, with eval
