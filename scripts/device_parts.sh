@@ -11,9 +11,10 @@
 set -euo pipefail
 src=${1:-.devwheels/parts}
 [ -d "$src" ] || { echo "no $src: run ../shared/tools/gpu-wheels first" >&2; exit 1; }
-rm -rf .gpu && mkdir -p .gpu/p1 .gpu/p2 .gpu/p3 .gpu/p4 .gpu/src
 warp=$(cd "$src" && ls */warp_lang-*.whl.p00)
 w=${warp#*/}; w=${w%.p00}
+[ -z "$(ls "$src"/*/"$w".p03 2> /dev/null)" ] || { echo "warp-lang has more than 3 pieces: repack by hand" >&2; exit 1; }
+rm -rf .gpu && mkdir -p .gpu/p1 .gpu/p2 .gpu/p3 .gpu/p4 .gpu/src
 cp "$src"/*/"$w".p00 .gpu/p1/
 cp "$src"/*/"$w".p01 .gpu/p2/
 cp "$src"/*/"$w".p02 "$src"/*/tensorstore-*.whl .gpu/p3/
@@ -23,7 +24,6 @@ for f in "$src"/*/*.whl; do
     *) cp "$f" .gpu/p4/ ;;
   esac
 done
-[ -z "$(ls "$src"/*/"$w".p03 2> /dev/null)" ] || { echo "warp-lang has more than 3 pieces: repack by hand" >&2; exit 1; }
 git archive --format=tar.gz -o .gpu/src/src.tgz HEAD mjxcath scripts pyproject.toml README.md
 du -sm .gpu/*
 for p in .gpu/p*; do [ "$(du -sm "$p" | cut -f1)" -le 56 ] || { echo "$p is over 56 MiB" >&2; exit 1; }; done
