@@ -25,5 +25,8 @@ for f in "$src"/*/*.whl; do
   esac
 done
 git archive --format=tar.gz -o .gpu/src/src.tgz HEAD mjxcath scripts pyproject.toml README.md
-du -sm .gpu/*
-for p in .gpu/p*; do [ "$(du -sm "$p" | cut -f1)" -le 56 ] || { echo "$p is over 56 MiB" >&2; exit 1; }; done
+for p in .gpu/*; do  # each part's size, printed and checked in one pass
+  mib=$(du -sm "$p" | cut -f1)
+  printf '%s\t%s\n' "$mib" "$p"
+  [ "$p" = .gpu/src ] || [ "$mib" -le 56 ] || { echo "$p is over 56 MiB" >&2; exit 1; }
+done
