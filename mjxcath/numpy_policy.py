@@ -3,6 +3,7 @@
     policy = NumpyPolicy("runs/my_run/policy.npz")
     action = policy(obs)          # obs: uint8 (H, W, C) image, float (D,) vector, or a dict of them
     actions = policy(batch_obs)   # any number of leading batch dimensions
+    pre_tanh = policy.raw(obs)    # the head output before the tanh (PPO: [loc, std_raw])
 
 It recomputes ``tanh(PolicyNetwork(obs)[..., :action_size])`` exactly as ``mjxcath.algos.networks`` does:
 images ``/255`` -> VALID convs + ReLU -> flatten (HWC) -> dense + ReLU; vectors -> optional MLP; dict keys
@@ -67,6 +68,11 @@ class NumpyPolicy:
 
     def __call__(self, obs: Any) -> np.ndarray:
         """Actions for one observation or a batch. ``obs (..., *obs_shape) -> (..., A)`` float32."""
+        return np.tanh(self.raw(obs)[..., : self.action_size]).astype(np.float32)
+
+    def raw(self, obs: Any) -> np.ndarray:
+        """The network's head output before the tanh, ``(..., output_size)`` float32: the pre-tanh actions (DDPG), or
+        ``[loc, std_raw]`` (PPO). Shows a saturated actor (``|pre-tanh| >> 1``, where tanh has no gradient left)."""
         leaves = obs if isinstance(obs, dict) else {"obs": obs}
         feats = []
         lead: tuple[int, ...] = ()
@@ -82,6 +88,5 @@ class NumpyPolicy:
             feats.append(f)
         h = np.concatenate(feats, axis=-1) if len(feats) > 1 else feats[0]
         h = self._mlp("torso", h, len(self.net["hidden"]))
-        out = self._dense("head", h)
-        act = np.tanh(out[:, : self.action_size]).astype(np.float32)
-        return act.reshape((*lead, self.action_size))
+        out = self._dense("head", h).astype(np.float32)
+        return out.reshape((*lead, out.shape[-1]))

@@ -276,12 +276,18 @@ def test_numpy_policy_matches_jax(
     params = jax.jit(module.init)(jax.random.PRNGKey(1), dummy_obs(None, example))
     # non-trivial head so that the tanh is not in its linear regime
     params = jax.tree.map(lambda x: x * 30.0 if x.ndim == 2 and x.shape[-1] == output_size else x, params)
-    want = np.tanh(np.asarray(jax.jit(module.apply)(params, obs))[:, :a])
+    raw = np.asarray(jax.jit(module.apply)(params, obs))
+    want = np.tanh(raw[:, :a])
     path = export_policy(str(tmp_path), net, params, a, example, output_size)
     policy = NumpyPolicy(path)
     got = policy(obs)
     assert got.shape == (b, a) and got.dtype == np.float32
     np.testing.assert_allclose(got, want, atol=1e-5)
+    got_raw = policy.raw(obs)  # the pre-tanh head output, all output_size columns
+    assert got_raw.shape == (b, output_size) and got_raw.dtype == np.float32
+    assert np.abs(raw - np.tanh(raw)).max() > 1e-2  # raw is not the tanh'd action: the test tells them apart
+    np.testing.assert_allclose(got_raw, raw, rtol=1e-5, atol=1e-4)
+    assert policy.raw(example).shape == (output_size,)
     single = policy(example)  # unbatched
     assert single.shape == (a,)
     np.testing.assert_allclose(single, want[0], atol=1e-5)

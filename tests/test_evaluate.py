@@ -470,3 +470,43 @@ def test_table3_training_end_and_mismatched_eval_json(tmp_path):
     open(os.path.join(d, "eval.json"), "w").write(json.dumps({"summary": summary, "run_args": other}))
     run = table3.read_run(d)  # run_args.json has env_kw {}: the ad hoc evaluation is not the run's
     assert run["eval_source"] == "trainer" and run["eval"]["eval/success_rate"] == 0.25
+
+
+def test_inspect_policy_flags_a_saturated_actor_and_reads_ppo_std(tmp_path):
+    """``inspect_policy.summarize`` on exported state policies whose head is set by hand: a DDPG-like actor with
+    pre-tanh outputs [-40, +0.5] (push saturated, rotate not), and a PPO-like head [loc, std_raw] whose std is
+    softplus(std_raw) + 1e-3."""
+    import inspect_policy
+
+    net = NetworkConfig(hidden=(4,), activation="relu")
+    obs = np.ones((3, 5), np.float32)
+
+    def exported(name: str, bias: list[float]) -> NumpyPolicy:
+        module = PolicyNetwork(net, len(bias))
+        params = module.init(jax.random.PRNGKey(0), obs[:1])
+        # head = 0 * features + bias: the output is the bias for every observation
+        params = jax.tree_util.tree_map_with_path(
+            lambda p, x: (
+                jnp.asarray(bias, x.dtype)
+                if "head" in jax.tree_util.keystr(p) and x.ndim == 1
+                else (jnp.zeros_like(x) if "head" in jax.tree_util.keystr(p) else x)
+            ),
+            params,
+        )
+        os.makedirs(tmp_path / name)
+        return NumpyPolicy(export_policy(str(tmp_path / name), net, params, 2, obs[0], output_size=len(bias)))
+
+    ddpg = inspect_policy.summarize(exported("ddpg", [-40.0, 0.5]), obs)
+    assert ddpg["observations"] == 3 and ddpg["saturated"]
+    push, rot = ddpg["dims"]
+    assert push["pre_tanh_mean"] == pytest.approx(-40.0) and push["saturated_share"] == 1.0
+    assert push["action_mean"] == pytest.approx(-1.0)
+    assert rot["saturated_share"] == 0.0 and rot["action_mean"] == pytest.approx(np.tanh(0.5), abs=1e-6)
+    assert "std_mean" not in push
+
+    ppo = inspect_policy.summarize(exported("ppo", [0.75, 0.0, -0.17, 0.53]), obs)
+    assert not ppo["saturated"]
+    push, rot = ppo["dims"]
+    assert push["action_mean"] == pytest.approx(np.tanh(0.75), abs=1e-6)
+    assert push["std_mean"] == pytest.approx(np.log1p(np.exp(-0.17)) + 1e-3, abs=1e-6)
+    assert rot["std_mean"] == pytest.approx(np.log1p(np.exp(0.53)) + 1e-3, abs=1e-6)
