@@ -79,6 +79,23 @@ def has_distribution(meta: dict[str, Any]) -> bool:
     return int(meta["output_size"]) == 2 * int(meta["action_size"])
 
 
+def obs_type_of(meta: dict[str, Any]) -> str:
+    """The ``navigate`` env's ``obs_type`` a ``policy.npz`` was exported for: ``"both"`` (dict of image and state),
+    ``"pixels"`` (one HWC image) or ``"state"`` (one vector)."""
+    if meta.get("dict_obs"):
+        return "both"
+    return "pixels" if len(next(iter(meta["obs_spec"].values()))["shape"]) == 3 else "state"
+
+
+def tanh_normal_std(policy_out: Any, action_size: int) -> Any:
+    """The std ``softplus(std_raw) + 1e-3`` of PPO's pre-tanh Gaussian, from ``policy_out = [loc, std_raw]``:
+    brax's ``NormalTanhDistribution(action_size).create_dist``, as ``sample_tanh_normal`` draws. ``(..., 2A) ->
+    (..., A)``."""
+    from brax.training.distribution import NormalTanhDistribution
+
+    return NormalTanhDistribution(event_size=action_size).create_dist(policy_out).scale
+
+
 def sample_tanh_normal(policy_out: jax.Array, action_size: int, key: jax.Array) -> jax.Array:
     """``tanh(loc + std * N(0, 1))`` with ``std = softplus(std_raw) + 1e-3``, ``policy_out = [loc, std_raw]``:
     brax's ``NormalTanhDistribution(action_size).sample``, the distribution PPO trains with

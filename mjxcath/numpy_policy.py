@@ -68,7 +68,7 @@ class NumpyPolicy:
 
     def __call__(self, obs: Any) -> np.ndarray:
         """Actions for one observation or a batch. ``obs (..., *obs_shape) -> (..., A)`` float32."""
-        return np.tanh(self.raw(obs)[..., : self.action_size]).astype(np.float32)
+        return np.tanh(self.raw(obs)[..., : self.action_size])
 
     def raw(self, obs: Any) -> np.ndarray:
         """The network's head output before the tanh, ``(..., output_size)`` float32: the pre-tanh actions (DDPG), or

@@ -31,11 +31,14 @@ def summarize(policy: Any, obs: Any) -> dict[str, Any]:
     share of saturated observations and, for a policy with a distribution (``output_size == 2 A``), its std."""
     import numpy as np
 
+    from mjxcath.evaluate_tools import has_distribution, tanh_normal_std
+
     raw = np.asarray(policy.raw(obs), np.float64)
     raw = raw.reshape(-1, raw.shape[-1])
     a = policy.action_size
     pre = raw[:, :a]
     act = np.tanh(pre)
+    std = np.asarray(tanh_normal_std(raw.astype(np.float32), a)) if has_distribution(policy.meta) else None
     out: dict[str, Any] = {"observations": int(raw.shape[0]), "action_size": a, "dims": []}
     for i in range(a):
         d = {
@@ -45,9 +48,8 @@ def summarize(policy: Any, obs: Any) -> dict[str, Any]:
             "action_mean": float(act[:, i].mean()),
             "saturated_share": float((np.abs(pre[:, i]) > SATURATED).mean()),
         }
-        if raw.shape[1] == 2 * a:  # PPO: [loc, std_raw]
-            std = np.logaddexp(0.0, raw[:, a + i]) + 1e-3  # softplus + brax's min_std
-            d["std_mean"] = float(std.mean())
+        if std is not None:  # PPO: [loc, std_raw]
+            d["std_mean"] = float(std[:, i].mean())
         out["dims"].append(d)
     out["saturated"] = any(d["saturated_share"] > 0.5 for d in out["dims"])
     return out
@@ -70,25 +72,21 @@ def main(argv: list[str] | None = None) -> int:
 
     import mjxcath
     from mjxcath.algos.acting import batched_reset
-    from mjxcath.evaluate_tools import read_meta
+    from mjxcath.evaluate_tools import obs_type_of
     from mjxcath.numpy_policy import NumpyPolicy
 
     try:
-        meta = read_meta(a.policy)
+        policy = NumpyPolicy(a.policy)
     except (ValueError, OSError, KeyError) as exc:
         raise SystemExit(f"inspect_policy.py: {a.policy} is not a readable policy.npz ({exc})") from None
-    spec = meta["obs_spec"]
-    if meta.get("dict_obs"):
-        obs_type = "both"
-    else:
-        obs_type = "pixels" if len(next(iter(spec.values()))["shape"]) == 3 else "state"
+    obs_type = obs_type_of(policy.meta)
     kw = {"sim": a.sim} if a.sim else {}
     env = mjxcath.make(
         "navigate", phantom=a.phantom, target=a.target, obs_type=obs_type, num_envs=a.resets, **kw
     )
     state = jax.jit(lambda k: batched_reset(env, k, a.resets))(jax.random.PRNGKey(0))
     obs = jax.tree.map(np.asarray, state.obs)
-    res = summarize(NumpyPolicy(a.policy), obs)
+    res = summarize(policy, obs)
     res.update(policy=a.policy, phantom=a.phantom, target=a.target, sim=a.sim or "default", obs_type=obs_type)
     for i, d in enumerate(res["dims"]):
         name = ["push/pull", "rotate"][i] if res["action_size"] == 2 else f"action {i}"

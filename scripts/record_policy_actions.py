@@ -45,14 +45,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import mjxcath
     from mjxcath.algos.acting import batched_reset, batched_step
-    from mjxcath.evaluate_tools import load_policy
+    from mjxcath.evaluate_tools import load_policy, obs_type_of
 
     apply, params, meta = load_policy(a.policy)
-    spec = meta["obs_spec"]
-    if meta.get("dict_obs"):
-        obs_type = "both"
-    else:
-        obs_type = "pixels" if len(next(iter(spec.values()))["shape"]) == 3 else "state"
+    obs_type = obs_type_of(meta)
     env = mjxcath.make(
         "navigate",
         phantom=a.phantom,

@@ -23,6 +23,7 @@ from mjxcath.evaluate_tools import (
     episode_metrics,
     load_policy,
     markdown_table,
+    obs_type_of,
     strip_indices,
     summarize,
 )
@@ -510,3 +511,12 @@ def test_inspect_policy_flags_a_saturated_actor_and_reads_ppo_std(tmp_path):
     assert push["action_mean"] == pytest.approx(np.tanh(0.75), abs=1e-6)
     assert push["std_mean"] == pytest.approx(np.log1p(np.exp(-0.17)) + 1e-3, abs=1e-6)
     assert rot["std_mean"] == pytest.approx(np.log1p(np.exp(0.53)) + 1e-3, abs=1e-6)
+
+
+def test_obs_type_of_reads_the_exported_obs_spec():
+    """The env obs_type of a policy.npz's meta: dict -> both, a 3-D spec -> pixels, a 1-D spec -> state."""
+    assert obs_type_of(
+        {"dict_obs": True, "obs_spec": {"pixels": {"shape": [8, 8, 1]}, "state": {"shape": [3]}}}
+    ) == ("both")
+    assert obs_type_of({"dict_obs": False, "obs_spec": {"obs": {"shape": [128, 128, 1]}}}) == "pixels"
+    assert obs_type_of({"obs_spec": {"obs": {"shape": [7]}}}) == "state"
