@@ -74,15 +74,27 @@ def test_critic_loss_hand_computed() -> None:
 
 
 def test_actor_loss_hand_computed() -> None:
-    policy_fn = lambda p, o: p["k"] * o
+    preact_fn = lambda p, o: p["k"] * o
     q_fn = lambda p, o, a: -jnp.sum((a - p["c"]) ** 2, axis=-1)
     actor, critic = {"k": jnp.float32(0.5)}, {"c": jnp.float32(1.0)}
-    obs = jnp.array([[1.0], [3.0]])  # a = [0.5, 1.5], Q = [-0.25, -0.25]
-    loss = compute_actor_loss(actor, critic, obs, policy_fn, q_fn)
-    np.testing.assert_allclose(float(loss), 0.25, rtol=1e-6)
-    # dL/dk = -mean(-2 (a - c) o) = -mean([1, -3]) = 1
-    grad = jax.grad(compute_actor_loss)(actor, critic, obs, policy_fn, q_fn)
-    np.testing.assert_allclose(float(grad["k"]), 1.0, rtol=1e-6)
+    obs = jnp.array([[1.0], [3.0], [8.0]])  # u = [0.5, 1.5, 4.0], a = tanh(u), Q = -(a - 1)^2
+    o, u = np.array([1.0, 3.0, 8.0]), np.array([0.5, 1.5, 4.0])
+    a = np.tanh(u)
+    loss, aux = compute_actor_loss(actor, critic, obs, preact_fn, q_fn)
+    np.testing.assert_allclose(float(loss), np.mean((a - 1) ** 2), rtol=1e-6)
+    # |u| = [0.5, 1.5, 4]: mean 2, one of three beyond 3 (tanh' = 1 - tanh^2 < 0.01 there)
+    np.testing.assert_allclose([float(aux["preact_abs"]), float(aux["saturated"])], [2.0, 1 / 3], rtol=1e-6)
+    # dL/dk = mean(2 (a - 1) (1 - a^2) o): the chain rule through the tanh
+    grad = jax.grad(lambda p: compute_actor_loss(p, critic, obs, preact_fn, q_fn)[0])(actor)
+    want = np.mean(2 * (a - 1) * (1 - a**2) * o)
+    np.testing.assert_allclose(float(grad["k"]), want, rtol=1e-5)
+    # the penalty adds 0.1 * mean(u^2) = 0.1 * 18.5 / 3 and 0.1 * mean(2 u o) = 0.1 * 74 / 3 to the gradient
+    loss_p, _ = compute_actor_loss(actor, critic, obs, preact_fn, q_fn, 0.1)
+    np.testing.assert_allclose(float(loss_p), np.mean((a - 1) ** 2) + 0.1 * 18.5 / 3, rtol=1e-6)
+    grad_p = jax.grad(lambda p: compute_actor_loss(p, critic, obs, preact_fn, q_fn, 0.1)[0])(actor)
+    np.testing.assert_allclose(float(grad_p["k"]), want + 0.1 * 74 / 3, rtol=1e-5)
+    # the saturated sample (u = 4) hardly contributes to the plain gradient but fully to the penalty's
+    assert abs(2 * (a[2] - 1) * (1 - a[2] ** 2) * o[2]) < 1e-3 * abs(2 * u[2] * o[2])
     np.testing.assert_allclose(float(polyak(jnp.float32(1.0), jnp.float32(3.0), 0.25)), 1.5)
 
 
@@ -220,6 +232,22 @@ def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
         np.asarray(c.actor_params["params"]["head"]["kernel"]),
     )
     assert "encoder" not in a.actor_params["params"]  # shared: the actor owns no encoder
+
+
+def test_preact_penalty_shrinks_the_actor_outputs() -> None:
+    """``actor_preact_penalty`` reaches the actor's update: from one seed, a strong penalty leaves the pre-tanh
+    outputs smaller than plain DDPG does, and the training metrics report them."""
+    cfg = _tiny(total_steps=400, actor_lr=1e-2)
+    env = PointMassEnv(episode_length=10)
+    out = {}
+    for pen in (0.0, 10.0):
+        learner = Learner.create(env, dataclasses.replace(cfg, actor_preact_penalty=pen))
+        ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
+        ts, m = jax.jit(learner.train_chunk)(ts, jnp.int32(cfg.num_iterations))
+        u = learner.nets.preact(ts.actor_params, ts.critic_params, ts.env_state.obs)
+        out[pen] = (float(jnp.abs(u).mean()), float(m["train/preact_abs"]), float(m["train/saturated"]))
+    assert out[10.0][0] < 0.5 * out[0.0][0], out
+    assert out[10.0][1] < out[0.0][1] and 0.0 <= out[0.0][2] <= 1.0, out
 
 
 def test_compact_pixel_training() -> None:

@@ -71,6 +71,10 @@ class DDPGConfig(TrainConfig):
     """Adam learning rate of the critic."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip (0 = off)."""
+    actor_preact_penalty: float = 0.0
+    """Coefficient c of ``c * mean(sum(u^2))`` over the actor's pre-tanh outputs u, added to its loss (0 = off):
+    keeps the actor inside tanh's range where the critic's gradient still reaches it (docs/RESULTS.md: a
+    saturated actor at |u| ~ 43 never recovered)."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this in the critic target."""
     noise_type: str = "gaussian"
@@ -162,9 +166,13 @@ class Networks:
         enc = jax.lax.stop_gradient(critic_params["params"]["encoder"])
         return {"params": {**actor_params["params"], "encoder": enc}}
 
+    def preact(self, actor_params: PyTree, critic_params: PyTree, obs: PyTree) -> jax.Array:
+        """The actor's outputs before the tanh. ``obs (B, ...) -> (B, A)``."""
+        return self.actor.apply(self.actor_full_params(actor_params, critic_params), obs)
+
     def policy(self, actor_params: PyTree, critic_params: PyTree, obs: PyTree) -> jax.Array:
         """Deterministic actions ``tanh(actor(obs))``. ``obs (B, ...) -> (B, A)``."""
-        return jnp.tanh(self.actor.apply(self.actor_full_params(actor_params, critic_params), obs))
+        return jnp.tanh(self.preact(actor_params, critic_params, obs))
 
     def q(self, critic_params: PyTree, obs: PyTree, action: jax.Array) -> jax.Array:
         """Q values. ``obs (B, ...), action (B, A) -> (B,)``."""
@@ -225,19 +233,27 @@ def compute_actor_loss(
     actor_params: PyTree,
     critic_params: PyTree,
     obs: PyTree,
-    policy_fn: Callable[[PyTree, PyTree], jax.Array],
+    preact_fn: Callable[[PyTree, PyTree], jax.Array],
     q_fn: Callable[[PyTree, PyTree, jax.Array], jax.Array],
-) -> jax.Array:
-    """Deterministic policy-gradient loss ``-mean(Q(s, pi(s)))`` (gradient w.r.t. the actor only).
+    preact_penalty: float = 0.0,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Deterministic policy-gradient loss ``-mean(Q(s, tanh(u))) + preact_penalty * mean(sum(u^2))``, ``u`` the
+    actor's pre-tanh output (gradient w.r.t. the actor only).
 
     Args:
       actor_params, critic_params: params; obs: ``(B, ...)``.
-      policy_fn: ``policy_fn(actor_params, obs (B, ...)) -> actions (B, A)``.
+      preact_fn: ``preact_fn(actor_params, obs (B, ...)) -> u (B, A)``; actions are ``tanh(u)``.
       q_fn: ``q_fn(critic_params, obs (B, ...), action (B, A)) -> (B,)``.
+      preact_penalty: coefficient of the pre-tanh penalty (0 = plain DDPG).
     Returns:
-      loss ``()``.
+      ``(loss (), {"preact_abs": mean |u| (), "saturated": share of |u| > 3, where tanh' < 0.01 ()})``.
     """
-    return -jnp.mean(q_fn(critic_params, obs, policy_fn(actor_params, obs)))
+    u = preact_fn(actor_params, obs)
+    loss = -jnp.mean(q_fn(critic_params, obs, jnp.tanh(u)))
+    if preact_penalty:
+        loss = loss + preact_penalty * jnp.mean(jnp.sum(u**2, axis=-1))
+    u = jax.lax.stop_gradient(u)
+    return loss, {"preact_abs": jnp.mean(jnp.abs(u)), "saturated": jnp.mean(jnp.abs(u) > 3.0)}
 
 
 def polyak(target: PyTree, online: PyTree, tau: float) -> PyTree:
@@ -371,9 +387,9 @@ class Learner:
         c_upd, critic_opt_state = self.critic_opt.update(c_grads, ts.critic_opt_state, ts.critic_params)
         critic_params = optax.apply_updates(ts.critic_params, c_upd)
 
-        policy_fn = lambda p, o: nets.policy(p, critic_params, o)
-        a_loss, a_grads = jax.value_and_grad(compute_actor_loss)(
-            ts.actor_params, critic_params, obs, policy_fn, nets.q
+        preact_fn = lambda p, o: nets.preact(p, critic_params, o)
+        (a_loss, a_aux), a_grads = jax.value_and_grad(compute_actor_loss, has_aux=True)(
+            ts.actor_params, critic_params, obs, preact_fn, nets.q, cfg.actor_preact_penalty
         )
         a_upd, actor_opt_state = self.actor_opt.update(a_grads, ts.actor_opt_state, ts.actor_params)
         actor_params = optax.apply_updates(ts.actor_params, a_upd)
@@ -386,7 +402,7 @@ class Learner:
             target_actor_params=polyak(ts.target_actor_params, actor_params, cfg.tau),
             target_critic_params=polyak(ts.target_critic_params, critic_params, cfg.tau),
         )
-        return ts, {"critic_loss": c_loss, "actor_loss": a_loss, **c_aux}
+        return ts, {"critic_loss": c_loss, "actor_loss": a_loss, **c_aux, **a_aux}
 
     def train_iteration(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """Collect, insert into replay, and (once learning has started) ``updates_per_iteration`` updates."""
