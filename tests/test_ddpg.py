@@ -248,6 +248,9 @@ def test_preact_penalty_shrinks_the_actor_outputs() -> None:
         out[pen] = (float(jnp.abs(u).mean()), float(m["train/preact_abs"]), float(m["train/saturated"]))
     assert out[10.0][0] < 0.5 * out[0.0][0], out
     assert out[10.0][1] < out[0.0][1] and 0.0 <= out[0.0][2] <= 1.0, out
+    for bad in (-1e-3, float("nan")):
+        with pytest.raises(ValueError, match="actor_preact_penalty must be >= 0"):
+            _tiny(actor_preact_penalty=bad)
 
 
 def test_compact_pixel_training() -> None:

@@ -104,6 +104,8 @@ class DDPGConfig(TrainConfig):
             raise ValueError(f"noise_type must be 'gaussian' or 'ou', got {self.noise_type!r}")
         if self.n_step < 1 or self.unroll_length < 1:
             raise ValueError("n_step and unroll_length must be >= 1")
+        if not self.actor_preact_penalty >= 0.0:  # also rejects NaN
+            raise ValueError(f"actor_preact_penalty must be >= 0 (0 = off), got {self.actor_preact_penalty}")
 
     @property
     def steps_per_iteration(self) -> int:
