@@ -3,6 +3,7 @@ envs, determinism, compact-pixel training, SIGKILL + resume, and the CLI scripts
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import importlib.util
 import json
@@ -390,11 +391,20 @@ def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
         "--actor-network.hidden",
         "8",
         "8",
+        "--actor-preact-penalty",
+        "0.01",
     ]
     assert train_mjx.main(argv) == 0
     run = os.path.join(runs, "b")
     saved = json.load(open(os.path.join(run, "config.json")))
     assert saved["algo"] == "ddpg" and saved["config"]["actor_network"]["hidden"] == [8, 8]
+    assert saved["config"]["actor_preact_penalty"] == 0.01
+    # the saturation diagnostics reach progress.csv: finite in the last training row (updates ran), a share in [0, 1]
+    with open(os.path.join(run, "progress.csv")) as f:
+        rows = list(csv.DictReader(f))
+    last = [r for r in rows if r.get("train/updates")][-1]  # the last training row (eval rows leave it empty)
+    assert float(last["train/updates"]) > 0 and np.isfinite(float(last["train/preact_abs"]))
+    assert 0.0 <= float(last["train/saturated"]) <= 1.0
     assert (
         saved["config"]["num_envs"] == train_mjx.CPU_NUM_ENVS and latest_checkpoint(run) == 64
     )  # CPU default
