@@ -22,15 +22,13 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from _xla_env import set_cpu_xla_flags  # noqa: E402
 
-SATURATED = 3.0
-"""|pre-tanh| above which an action counts as saturated (tanh'(3) = 0.0099)."""
-
 
 def summarize(policy: Any, obs: Any) -> dict[str, Any]:
     """Per action dimension, over a batch of observations: pre-tanh head output (mean/min/max), the action, the
     share of saturated observations and, for a policy with a distribution (``output_size == 2 A``), its std."""
     import numpy as np
 
+    from mjxcath.algos.ddpg import SATURATED_PREACT
     from mjxcath.evaluate_tools import has_distribution, tanh_normal_std
 
     raw = np.asarray(policy.raw(obs), np.float64)
@@ -46,7 +44,7 @@ def summarize(policy: Any, obs: Any) -> dict[str, Any]:
             "pre_tanh_min": float(pre[:, i].min()),
             "pre_tanh_max": float(pre[:, i].max()),
             "action_mean": float(act[:, i].mean()),
-            "saturated_share": float((np.abs(pre[:, i]) > SATURATED).mean()),
+            "saturated_share": float((np.abs(pre[:, i]) > SATURATED_PREACT).mean()),
         }
         if std is not None:  # PPO: [loc, std_raw]
             d["std_mean"] = float(std[:, i].mean())
@@ -72,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import mjxcath
     from mjxcath.algos.acting import batched_reset
+    from mjxcath.algos.ddpg import SATURATED_PREACT
     from mjxcath.evaluate_tools import obs_type_of
     from mjxcath.numpy_policy import NumpyPolicy
 
@@ -97,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{res['observations']} reset observations"
         )
     if res["saturated"]:
-        print(f"saturated: |pre-tanh| > {SATURATED:g} (tanh' < 0.01): no actor gradient through the tanh")
+        print(
+            f"saturated: |pre-tanh| > {SATURATED_PREACT:g} (tanh' < 0.01): no actor gradient through the tanh"
+        )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)

@@ -37,6 +37,9 @@ from mjxcath.envs.base import Env, State
 
 PyTree = Any
 ALGO = "ddpg"
+SATURATED_PREACT = 3.0
+"""|pre-tanh| above which an actor output counts as saturated (tanh'(3) = 0.0099): ``train/saturated`` and
+``scripts/inspect_policy.py``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,7 +258,7 @@ def compute_actor_loss(
     if preact_penalty:
         loss = loss + preact_penalty * jnp.mean(jnp.sum(u**2, axis=-1))
     u = jax.lax.stop_gradient(u)
-    return loss, {"preact_abs": jnp.mean(jnp.abs(u)), "saturated": jnp.mean(jnp.abs(u) > 3.0)}
+    return loss, {"preact_abs": jnp.mean(jnp.abs(u)), "saturated": jnp.mean(jnp.abs(u) > SATURATED_PREACT)}
 
 
 def polyak(target: PyTree, online: PyTree, tau: float) -> PyTree:
