@@ -89,7 +89,7 @@ def test_events_to_nodes_merges_repeats() -> None:
 
 
 def test_profile_tiny_cpu(tmp_path) -> None:
-    """Tiny catheter in the tube, 4 envs on warp's CPU device: every stage timed, stage sum ~ measured total."""
+    """Tiny catheter in the tube, 4 envs on warp's CPU device: every stage timed, leaf rows sum to the stage total."""
     out_json, out_md = tmp_path / "profile.json", tmp_path / "PROFILE.md"
     ps.main(
         [
@@ -120,11 +120,11 @@ def test_profile_tiny_cpu(tmp_path) -> None:
     assert names & {"nxn_broadphase", "sap_broadphase"}
     timed = [row for row in host["stages"] if not row["path"].endswith("(self)")]
     assert all(row["ms"] > 0 and row["calls"] >= 1 for row in timed)
-    # the leaf rows partition the step; the synchronised stage sum is close to the unsynchronised step time
+    # the leaf rows partition the step
     assert sum(row["ms"] for row in host["stages"] if row["leaf"]) == pytest.approx(host["sum_ms"], rel=1e-6)
-    # fastest repeats, robust to other jobs on a shared CPU: the stage syncs cost little
-    assert 0.5 * r["total_ms_min"] < host["step_ms_min"] < 2.0 * r["total_ms_min"]
-    assert r["total_ms"] >= r["total_ms_min"] > 0 and host["sum_ms"] > 0
+    # no timing ratio here (the synced stage sum against the unsynced step is the benchmark's number, and on a
+    # 2-core CI machine another test worker made it 2.3x once); only that both were measured
+    assert r["total_ms"] >= r["total_ms_min"] > 0 and host["step_ms_min"] > 0 and host["sum_ms"] > 0
     assert set(REQUIRED_CATEGORIES) <= set(host["categories"])
     assert sum(c["share"] for c in host["categories"].values()) == pytest.approx(1.0)
     # realistic state: the pushed wire touches the wall, so contacts and constraint rows exist
