@@ -12,12 +12,12 @@ concatenated in sorted order; torso MLP; linear head; tanh.
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import numpy as np
 
-FORMAT = "mjxcath-policy-v1"
+from mjxcath.policy_file import read_policy
+
 _ACTS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,
@@ -38,13 +38,9 @@ class NumpyPolicy:
     """A deterministic policy loaded from ``policy.npz``; ``__call__(obs) -> actions (..., A)`` in [-1, 1]."""
 
     def __init__(self, path: str) -> None:
-        with np.load(path, allow_pickle=False) as f:
-            self.meta: dict[str, Any] = json.loads(str(f["meta"]))
-            self.params: dict[str, np.ndarray] = {
-                k[2:]: f[k].astype(np.float32) for k in f.files if k.startswith("p/")
-            }
-        if self.meta.get("format") != FORMAT:
-            raise ValueError(f"{path}: not an {FORMAT} file (format {self.meta.get('format')!r})")
+        self.meta: dict[str, Any]
+        self.params: dict[str, np.ndarray]
+        self.meta, self.params = read_policy(path)
         self.net: dict[str, Any] = self.meta["network"]
         self.action_size: int = int(self.meta["action_size"])
         self.obs_spec: dict[str, dict[str, Any]] = self.meta["obs_spec"]

@@ -103,7 +103,7 @@ def bench_cpu(args) -> list[dict]:
     import mjxcath
 
     if args.sim:
-        from mjxcath.presets import get_sim_preset
+        from mjxcath.sim.presets import get_sim_preset
 
         cath, phys = get_sim_preset(args.sim)
     else:
@@ -176,7 +176,9 @@ def main() -> None:
     p.add_argument("--phantom", default="tube")
     p.add_argument("--catheter", default="cathsim")
     p.add_argument("--physics", default="cathsim")
-    p.add_argument("--sim", default=None, help="sim preset (mjxcath.presets), overrides --catheter/--physics")
+    p.add_argument(
+        "--sim", default=None, help="sim preset (mjxcath.sim.presets), overrides --catheter/--physics"
+    )
     p.add_argument("--impl", default=None, choices=[None, "jax", "warp"])
     p.add_argument("--obs", default="state", choices=["state", "pixels", "both"])
     p.add_argument("--max-episode-steps", type=int, default=2000)

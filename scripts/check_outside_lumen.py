@@ -12,7 +12,7 @@ import numpy as np
 
 import mjxcath
 from mjxcath.algos.acting import batched_reset, batched_step
-from mjxcath.evaluate_tools import load_policy
+from mjxcath.eval import load_policy
 
 apply, params, meta = load_policy("results/ddpg_arch1_bca_s0_h200_njmax2000/policy.npz")
 

@@ -20,11 +20,11 @@ import time
 import mujoco
 import numpy as np
 
-import mjxcath.phantoms.arch  # noqa: F401  (registers the arches)
-from mjxcath.fidelity import depth_outside_lumen, lumen_segments
-from mjxcath.phantoms import get_phantom
-from mjxcath.presets import TRAINING_DEFAULT, get_sim_preset
-from mjxcath.scene import build_scene
+import mjxcath.sim.phantoms.arch  # noqa: F401  (registers the arches)
+from mjxcath.sim.fidelity import depth_outside_lumen, lumen_segments
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.presets import TRAINING_DEFAULT, get_sim_preset
+from mjxcath.sim.scene import build_scene
 
 ACTIONS: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, -1.0), (1.0, 0.0), (0.5, 1.0), (0.5, -1.0))
 """Default actions: full push with full rotation either way, full push alone, half push with rotation."""

@@ -22,7 +22,7 @@ to the batch beside the deterministic one, written to ``OUT_<name>_sampled`` (on
 With ``--media PREFIX`` it records the agent's pixel observations and writes, for the first successful and the
 first failed episode, ``PREFIX_<success|failure>_strip.png`` (frames with their time), ``PREFIX_<...>.gif`` and,
 when MuJoCo's offscreen renderer works, ``PREFIX_<...>_3d.png`` (an oblique 3-D view of the same episode).
-Metric definitions: ``mjxcath/evaluate_tools.py``.
+Metric definitions: ``mjxcath/eval/metrics.py``.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--phantom", default="arch1")
     p.add_argument("--target", default="bca")
     p.add_argument("--obs-type", default="pixels")
-    p.add_argument("--sim", default=None, help="simulation preset (mjxcath.presets)")
+    p.add_argument("--sim", default=None, help="simulation preset (mjxcath.sim.presets)")
     p.add_argument(
         "--env-kw", default="{}", help="extra env fields as JSON (override run_args.json's env_kw)"
     )
@@ -155,8 +155,8 @@ def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: argp
     """Filmstrip PNG, GIF and (if possible) a 3-D filmstrip for one successful and one failed episode."""
     import numpy as np
 
-    from mjxcath import evaluate_tools as et
-    from mjxcath.video import write_video
+    from mjxcath import eval as et
+    from mjxcath.eval.media import write_video
 
     written: list[str] = []
     os.makedirs(os.path.dirname(os.path.abspath(prefix)), exist_ok=True)
@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     from train_mjx import build_env
 
-    from mjxcath import evaluate_tools as et
+    from mjxcath import eval as et
 
     sources = [resolve(args, src) for src in args.source]
     run_args = sources[0][0]
@@ -376,7 +376,7 @@ def write_result(
     plus its pictures with ``--media``."""
     import numpy as np
 
-    from mjxcath import evaluate_tools as et
+    from mjxcath import eval as et
 
     if args.save_traj:
         picked = et.pick_episodes(ep)

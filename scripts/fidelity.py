@@ -2,7 +2,7 @@
 
 python scripts/fidelity.py --steps 200 --seeds 0 --markdown docs/FIDELITY.md --json docs/fidelity.json
 
-With ``--wall``: the adversarial wall check instead (full push into the wall, ``mjxcath.fidelity.wall_check``):
+With ``--wall``: the adversarial wall check instead (full push into the wall, ``mjxcath.sim.fidelity.wall_check``):
 
 python scripts/fidelity.py --wall --presets nofluid_dt12 nofluid stiff_dt6 nofluid_stiff \\
     --phantoms tube arch1 arch2 --steps 300 --seeds 0 --markdown /tmp/wall.md --json /tmp/wall.json
@@ -38,8 +38,8 @@ def _commit() -> str:
 
 def to_markdown(result: dict, command: str, machine: str, seconds: float) -> str:
     """The summary table (one row per preset) and the per-run table, as Markdown."""
-    from mjxcath.fidelity import ACCEPT_MEAN_HEAD_MM
-    from mjxcath.presets import get_sim_preset
+    from mjxcath.sim.fidelity import ACCEPT_MEAN_HEAD_MM
+    from mjxcath.sim.presets import get_sim_preset
 
     ref = result["reference"]
     summ = result["summary"]
@@ -139,11 +139,11 @@ def wall_markdown(result: dict, command: str, machine: str, seconds: float) -> s
 
 
 def main_wall(args: argparse.Namespace, command: str, machine: str) -> None:
-    """``--wall``: run ``mjxcath.fidelity.wall_check`` and write its tables."""
+    """``--wall``: run ``mjxcath.sim.fidelity.wall_check`` and write its tables."""
     import dataclasses
 
-    from mjxcath.fidelity import make_wall_sequences, wall_check
-    from mjxcath.presets import get_sim_preset
+    from mjxcath.sim.fidelity import make_wall_sequences, wall_check
+    from mjxcath.sim.presets import get_sim_preset
 
     t0 = time.perf_counter()
     seqs = make_wall_sequences(args.steps, seeds=args.seeds)
@@ -169,8 +169,8 @@ def _write(
 
 
 def main() -> None:
-    from mjxcath.fidelity import evaluate, make_sequences
-    from mjxcath.presets import SIM_PRESETS
+    from mjxcath.sim.fidelity import evaluate, make_sequences
+    from mjxcath.sim.presets import SIM_PRESETS
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs="+", default=[p for p in SIM_PRESETS if p != "exact"])
@@ -200,7 +200,7 @@ def main() -> None:
     if args.actions:  # recorded policy actions (scripts/record_policy_actions.py), replayed open-loop
         import numpy as np
 
-        from mjxcath.fidelity import ActionSequence
+        from mjxcath.sim.fidelity import ActionSequence
 
         rec = np.load(args.actions)
         seqs += [ActionSequence(f"policy{e}", np.asarray(a, float)) for e, a in enumerate(rec["actions"])]

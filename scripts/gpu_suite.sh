@@ -49,12 +49,12 @@ bench)
   for sim in ${SIMS:-exact nofluid}; do
     run 150 "bench_$sim" "${B[@]}" --sim "$sim" --batch-sizes ${BATCHES:-1024 4096} --steps 10 --cpu-baseline --cpu-steps 150 --json "$OUT/bench_$sim.json"
   done
-  fast=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}
+  fast=${SIM:-$(python -c 'import mjxcath.sim.presets as p; print(p.TRAINING_DEFAULT)')}
   run 90 "bench_${fast}_px" "${B[@]}" --sim "$fast" --obs pixels --batch-sizes 4096 --steps 10 --json "$OUT/bench_${fast}_px.json"
   [ -f scripts/profile_step.py ] && run 230 profile python scripts/profile_step.py --phantom arch1 --sim exact "$fast" --num-envs 4096 --steps 5 --warmup-steps 30 --json "$OUT/profile.json" --markdown "$OUT/PROFILE.md"
   ;;
 train)
-  sim=${SIM:-$(python -c 'import mjxcath.presets as p; print(p.TRAINING_DEFAULT)')}
+  sim=${SIM:-$(python -c 'import mjxcath.sim.presets as p; print(p.TRAINING_DEFAULT)')}
   algo=${ALGO:-ddpg}
   # DDPG: the package default of 8 updates per iteration (DDPGConfig), the setting of every reported run
   train_job() {  # train_job NAME PHANTOM SEED: one training run, then what came back of it so far

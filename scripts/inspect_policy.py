@@ -29,7 +29,7 @@ def summarize(policy: Any, obs: Any) -> dict[str, Any]:
     import numpy as np
 
     from mjxcath.algos.ddpg import SATURATED_PREACT
-    from mjxcath.evaluate_tools import has_distribution, tanh_normal_std
+    from mjxcath.eval import has_distribution, tanh_normal_std
 
     raw = np.asarray(policy.raw(obs), np.float64)
     raw = raw.reshape(-1, raw.shape[-1])
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     import mjxcath
     from mjxcath.algos.acting import batched_reset
     from mjxcath.algos.ddpg import SATURATED_PREACT
-    from mjxcath.evaluate_tools import obs_type_of
+    from mjxcath.eval import obs_type_of
     from mjxcath.numpy_policy import NumpyPolicy
 
     try:

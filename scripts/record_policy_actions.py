@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import mjxcath
     from mjxcath.algos.acting import batched_reset, batched_step
-    from mjxcath.evaluate_tools import load_policy, obs_type_of
+    from mjxcath.eval import load_policy, obs_type_of
 
     apply, params, meta = load_policy(a.policy)
     obs_type = obs_type_of(meta)

@@ -70,19 +70,25 @@ def main(args: Args) -> None:
     import jax.numpy as jnp
     import mujoco
 
-    from mjxcath.phantoms.tube import make_tube
-    from mjxcath.render import TopViewRenderer, build_render_test_scene
+    from mjxcath.render import TopViewRenderer
+    from mjxcath.sim.catheter import tiny
+    from mjxcath.sim.phantoms.tube import make_tube
+    from mjxcath.sim.physics import PhysicsConfig
+    from mjxcath.sim.scene import build_scene
 
     tube = make_tube()
     rng = np.random.default_rng(args.seed)
     rows = []
     for label, kw, size in (
         ("paper scale 128x128", {}, 128),
-        ("close-up 256x256", {"camera_pos": (0.0, 0.03, 0.12), "fovy": 40.0}, 256),
+        ("close-up 256x256", {"camera_pos": np.array([0.0, 0.03, 0.12]), "camera_fovy": 40.0}, 256),
     ):
-        model = build_render_test_scene(tube, num_links=30, **kw)
-        r = TopViewRenderer(model, width=size, height=size, antialias=False, background_supersample=1)
-        r_aa = TopViewRenderer(model, width=size, height=size)
+        # the project's own scene: a 30-link wire in the test tube, seen by the phantom's top camera
+        sc = build_scene(tiny(num_links=28), dataclasses.replace(tube, **kw), PhysicsConfig())
+        model = sc.model
+        opts = dict(width=size, height=size, catheter_geoms=sc.catheter_geoms)
+        r = TopViewRenderer(model, sc.phantom, antialias=False, background_supersample=1, **opts)
+        r_aa = TopViewRenderer(model, sc.phantom, **opts)
         state_fn, coverage_fn = jax.jit(r.render_state), jax.jit(r.coverage)
         vis = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "phantom_visual")
         head = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "head")

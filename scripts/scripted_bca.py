@@ -12,7 +12,7 @@ per-control-step action sequence ``[push, rotate]`` in [-1, 1] that ``data.ctrl`
 replayed from reset.
 
 Usage: ``python scripts/scripted_bca.py --phantom arch1 --seed 1`` (arch2: ``--phantom arch2 --seed 1
---push-high 1.0 --decisions 60 --finish-decisions 4``) writes ``mjxcath/phantoms/data/reach_<phantom>_<target>.json`` (actions,
+--push-high 1.0 --decisions 60 --finish-decisions 4``) writes ``mjxcath/sim/phantoms/data/reach_<phantom>_<target>.json`` (actions,
 distances, settings, replays with the ``--replay-sims`` presets) and ``docs/img/reach_<phantom>.png`` (top
 view with the head path); a plan is penalised once the head leaves the lumen (``--outside-penalty``);
 ``--finish-decisions N`` goes on searching in the ``--finish-sim`` preset after the search reached the target;
@@ -33,11 +33,11 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
-import mjxcath.phantoms.arch  # noqa: E402,F401  (registers the arches)
-from mjxcath.fidelity import depth_outside_lumen, lumen_segments  # noqa: E402
-from mjxcath.phantoms import get_phantom  # noqa: E402
-from mjxcath.presets import get_sim_preset  # noqa: E402
-from mjxcath.scene import Scene, build_scene  # noqa: E402
+import mjxcath.sim.phantoms.arch  # noqa: E402,F401  (registers the arches)
+from mjxcath.sim.fidelity import depth_outside_lumen, lumen_segments  # noqa: E402
+from mjxcath.sim.phantoms import get_phantom  # noqa: E402
+from mjxcath.sim.presets import get_sim_preset  # noqa: E402
+from mjxcath.sim.scene import Scene, build_scene  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +74,7 @@ class Args:
     """Macro-actions still planned and executed after the success radius is reached (the replays with other
     presets, e.g. with fluid drag, lag behind the search's own model)."""
     sim: str = "nofluid"
-    """Simulation preset of the search (``mjxcath.presets.SIM_PRESETS``)."""
+    """Simulation preset of the search (``mjxcath.sim.presets.SIM_PRESETS``)."""
     replay_sims: tuple[str, ...] = ("exact",)
     """Also replay the recorded actions open-loop in MuJoCo C with these presets."""
     decimals: int = 4
@@ -85,7 +85,7 @@ class Args:
     short, go on searching in this preset's model for at most ``finish_decisions`` macro-actions."""
     finish_decisions: int = 0
     """Macro-actions of that finishing search (0: none; with fluid, ~60 s each on one core)."""
-    json_out: str = "mjxcath/phantoms/data/reach_{phantom}_{target}.json"
+    json_out: str = "mjxcath/sim/phantoms/data/reach_{phantom}_{target}.json"
     """Where the actions and results go."""
     png_out: str = "docs/img/reach_{phantom}.png"
     """Where the picture goes."""

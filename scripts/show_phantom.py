@@ -17,9 +17,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
-from mjxcath.phantoms import get_phantom  # noqa: E402
-from mjxcath.phantoms.arch import PRESETS, arch_measures  # noqa: E402
-from mjxcath.phantoms.geometry import capsule_ends  # noqa: E402
+from mjxcath.sim.phantoms import get_phantom  # noqa: E402
+from mjxcath.sim.phantoms.arch import PRESETS, arch_measures  # noqa: E402
+from mjxcath.sim.phantoms.geometry import capsule_ends  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)

@@ -56,8 +56,8 @@ def script_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--sim",
         default=None,
-        help="simulation preset for --env navigate (mjxcath.presets.SIM_PRESETS; default: "
-        "mjxcath.presets.TRAINING_DEFAULT; `--sim exact` is CathSim's exact physics)",
+        help="simulation preset for --env navigate (mjxcath.sim.presets.SIM_PRESETS; default: "
+        "mjxcath.sim.presets.TRAINING_DEFAULT; `--sim exact` is CathSim's exact physics)",
     )
     p.add_argument(
         "--env-kw", action="append", default=[], metavar="KEY=JSON", help="extra env option, repeatable"
@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = _set_steps(cfg, num_envs, total_steps)
         env_kw = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.env_kw)}
         if args.env == "navigate" and not {"sim", "physics", "catheter"} & set(env_kw):
-            from mjxcath.presets import TRAINING_DEFAULT
+            from mjxcath.sim.presets import TRAINING_DEFAULT
 
             env_kw["sim"] = args.sim or TRAINING_DEFAULT
         elif args.sim:

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import functools
 
+import mujoco
+import numpy as np
+
 import mjxcath
-from mjxcath.phantoms import TubeParams, make_tube
+from mjxcath.sim.phantoms import Phantom, TubeParams, make_tube
 
 
 @functools.cache
@@ -19,3 +22,59 @@ def tiny_jax_env(**overrides) -> mjxcath.CatheterNavigation:
     kw = dict(impl="jax", catheter="tiny", physics="cathsim_nofluid", phantom_obj=small_tube())
     kw.update(overrides)
     return mjxcath.make("navigate", **kw)
+
+
+def build_render_test_scene(
+    phantom: Phantom | None = None,
+    num_links: int = 30,
+    camera_pos: tuple[float, float, float] = (-0.01, 0.03, 0.2),
+    fovy: float = 45.0,
+    base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    radius: float = 0.0005,
+    half_length: float = 0.00075,
+    pitch: float = 0.002,
+) -> mujoco.MjModel:
+    """A small stand-alone scene with the project's naming, for render tests and comparisons.
+
+    ``top_camera`` (identity orientation, looking down -z), the phantom's visual mesh as ``phantom_visual``
+    (contype/conaffinity 0), a chain of ``num_links`` capsules ``cath_geom000..`` along +y from ``base_pos``
+    (two hinges, x and y, per link), the ``head`` site at the last capsule's centre and one site per target.
+    """
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    spec.worldbody.add_camera(name="top_camera", pos=list(camera_pos), fovy=fovy)
+    if phantom is not None:
+        spec.add_mesh(
+            name="phantom_visual_mesh",
+            uservert=np.asarray(phantom.visual_vertices, np.float64).reshape(-1).tolist(),
+            userface=np.asarray(phantom.visual_faces, np.int64).reshape(-1).tolist(),
+        )
+        spec.worldbody.add_geom(
+            name="phantom_visual",
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname="phantom_visual_mesh",
+            contype=0,
+            conaffinity=0,
+            rgba=[0.8, 0.3, 0.3, 1.0],
+        )
+        for name, pos in phantom.targets.items():
+            spec.worldbody.add_site(name=name, pos=np.asarray(pos, float).tolist(), size=[0.002, 0, 0])
+    parent = spec.worldbody.add_body(
+        name="catheter_mount", pos=list(base_pos), quat=[0.5**0.5, -(0.5**0.5), 0, 0]
+    )
+    for i in range(num_links):
+        body = parent.add_body(name=f"cath_link{i:03d}", pos=[0, 0, 0 if i == 0 else pitch])
+        if i > 0:
+            for ax in ([1.0, 0, 0], [0, 1.0, 0]):
+                body.add_joint(type=mujoco.mjtJoint.mjJNT_HINGE, axis=ax, pos=[0, 0, -0.5 * pitch])
+        body.add_geom(
+            name=f"cath_geom{i:03d}",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[radius, half_length, 0],
+            mass=1e-5,
+            rgba=[0.1, 0.1, 0.1, 1.0],
+        )
+        if i == num_links - 1:
+            body.add_site(name="head", pos=[0, 0, 0], size=[radius, 0, 0])
+        parent = body
+    return spec.compile()

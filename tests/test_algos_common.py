@@ -378,7 +378,7 @@ def test_csv_resume_drops_rows_after_the_checkpoint_and_continues_time(tmp_path:
 def test_atomic_open_replaces_whole_or_not_at_all(tmp_path: os.PathLike) -> None:
     """``fileio.atomic_open``: the new content appears only on a clean exit; an error leaves the old file and no
     temporary file behind."""
-    from mjxcath.algos.fileio import atomic_open
+    from mjxcath.fileio import atomic_open
 
     path = os.path.join(str(tmp_path), "f.json")
     with atomic_open(path) as f:

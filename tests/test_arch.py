@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxcath.catheter import cathsim
-from mjxcath.phantoms import get_phantom
-from mjxcath.phantoms.arch import (
+from mjxcath.sim.catheter import cathsim
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.phantoms.arch import (
     ARCH1,
     ARCH2,
     ARCH3,
@@ -23,7 +23,7 @@ from mjxcath.phantoms.arch import (
     sample_arch_params,
     validate_arch,
 )
-from mjxcath.phantoms.geometry import (
+from mjxcath.sim.phantoms.geometry import (
     capsule_ends,
     distance_to_capsules_near,
     inside_lumen,
@@ -32,8 +32,8 @@ from mjxcath.phantoms.geometry import (
     rings,
     wall_midsurface_samples,
 )
-from mjxcath.physics import get_physics
-from mjxcath.scene import build_scene
+from mjxcath.sim.physics import get_physics
+from mjxcath.sim.scene import build_scene
 
 PRESETS = {"arch1": ARCH1, "arch2": ARCH2}
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import mjxcath
-from mjxcath.catheter import add_catheter
-from mjxcath.physics import UnsupportedOptionError, check_backend, get_physics
+from mjxcath.sim.catheter import add_catheter
+from mjxcath.sim.physics import UnsupportedOptionError, check_backend, get_physics
 
 
 def _scene(catheter=None, physics="cathsim"):

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import mjxcath
-from mjxcath.catheter import tiny
-from mjxcath.phantoms.cathsim_import import load_cathsim_phantom, read_stl, write_stl
-from mjxcath.phantoms.geometry import arc, tube_mesh
-from mjxcath.physics import get_physics
-from mjxcath.scene import build_scene
+from mjxcath.sim.catheter import tiny
+from mjxcath.sim.phantoms.cathsim_import import load_cathsim_phantom, read_stl, write_stl
+from mjxcath.sim.phantoms.geometry import arc, tube_mesh
+from mjxcath.sim.physics import get_physics
+from mjxcath.sim.scene import build_scene
 
 # the 12 triangles of a box with corners 0..7 (bit k of the index: +extent along axis k)
 _BOX_FACES = np.array(

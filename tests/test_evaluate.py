@@ -17,7 +17,7 @@ import pytest
 
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
-from mjxcath.evaluate_tools import (
+from mjxcath.eval import (
     Trajectory,
     active_mask,
     episode_metrics,
@@ -130,7 +130,7 @@ def test_sampled_policy_draws_like_brax_tanh_normal(tmp_path):
     deterministic mode is its ``tanh(loc)``; a deterministic actor (DDPG's export) has nothing to sample."""
     from brax.training.distribution import NormalTanhDistribution
 
-    from mjxcath.evaluate_tools import has_distribution, read_meta, sample_tanh_normal
+    from mjxcath.eval import has_distribution, read_meta, sample_tanh_normal
 
     logits = jax.random.normal(jax.random.PRNGKey(3), (5, 4)) * 2.0
     key = jax.random.PRNGKey(4)
@@ -404,7 +404,7 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     MuJoCo Warp's contact arrays have a leading dim summed over the batch, so the copies must be reset in one
     vmap (concatenating reset states fails with "does not match naconmax"), as on the GPU."""
     import mjxcath
-    from mjxcath.evaluate_tools import (
+    from mjxcath.eval import (
         RolloutConfig,
         combine_policies,
         rollout,

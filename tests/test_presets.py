@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import mjxcath
-from mjxcath import fidelity
-from mjxcath.catheter import cathsim
-from mjxcath.presets import SIM_PRESETS, TRAINING_DEFAULT, coarsen_catheter, get_sim_preset
+from mjxcath.sim import fidelity
+from mjxcath.sim.catheter import cathsim
+from mjxcath.sim.presets import SIM_PRESETS, TRAINING_DEFAULT, coarsen_catheter, get_sim_preset
 
 
 @pytest.mark.parametrize("name", sorted(SIM_PRESETS))
@@ -110,8 +110,8 @@ def test_wall_force_is_sum_of_wall_normal_forces() -> None:
 
 
 def test_stiff_euler_disables_implicit_damping() -> None:
-    from mjxcath.phantoms import get_phantom
-    from mjxcath.scene import build_scene
+    from mjxcath.sim.phantoms import get_phantom
+    from mjxcath.sim.scene import build_scene
 
     flag = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
     cath, phys = get_sim_preset("stiff_euler")

@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-import mjxcath.phantoms.arch  # noqa: F401  (registers the arches)
-from mjxcath.fidelity import depth_outside_lumen, lumen_segments
-from mjxcath.phantoms import get_phantom
-from mjxcath.presets import get_sim_preset
-from mjxcath.scene import build_scene
+import mjxcath.sim.phantoms.arch  # noqa: F401  (registers the arches)
+from mjxcath.sim.fidelity import depth_outside_lumen, lumen_segments
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.presets import get_sim_preset
+from mjxcath.sim.scene import build_scene
 
 DATA = Path(__file__).resolve().parents[1] / "mjxcath" / "phantoms" / "data"
 SUCCESS_RADIUS = 0.008

@@ -14,15 +14,10 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from helpers import build_render_test_scene  # noqa: E402
 
-from mjxcath.phantoms.tube import make_tube  # noqa: E402
-from mjxcath.render import (  # noqa: E402
-    TopViewRenderer,
-    benchmark_render,
-    build_render_test_scene,
-    init_stack,
-    stack_frames,
-)
+from mjxcath.render import TopViewRenderer, init_stack, stack_frames  # noqa: E402
+from mjxcath.sim.phantoms.tube import make_tube  # noqa: E402
 
 HIDDEN_GROUP = 5
 
@@ -226,17 +221,11 @@ def test_stack_frames():
     np.testing.assert_array_equal(np.asarray(stack[1, 3, 3]), [1, 7, 9])
 
 
-def test_benchmark_render_smoke(scene):
-    r = TopViewRenderer(scene)
-    out = benchmark_render(r, batch=8, model=scene, n_iters=2)
-    assert out["images_per_s"] > 0 and out["batch"] == 8 and out["patch_size"] == r.patch_size
-
-
 def test_lead_scene_renders_like_mujoco():
     """On the project's own scene (``build_scene`` with the ``tube`` phantom) if it is available."""
-    scene_mod = pytest.importorskip("mjxcath.scene")
-    from mjxcath.catheter import tiny
-    from mjxcath.physics import PhysicsConfig
+    scene_mod = pytest.importorskip("mjxcath.sim.scene")
+    from mjxcath.sim.catheter import tiny
+    from mjxcath.sim.physics import PhysicsConfig
 
     sc = scene_mod.build_scene(tiny(num_links=20), make_tube(), PhysicsConfig())
     model = sc.model

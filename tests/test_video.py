@@ -5,7 +5,7 @@ from __future__ import annotations
 import imageio.v3 as iio
 import numpy as np
 
-from mjxcath.video import has_ffmpeg, tile_grid, write_filmstrip, write_video
+from mjxcath.eval.media import has_ffmpeg, tile_grid, write_filmstrip, write_video
 
 
 def _episode(t: int = 6, h: int = 16, w: int = 20) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The adversarial wall check (mjxcath.fidelity.wall_check) and the wall contact parameters of the scene."""
+"""The adversarial wall check (mjxcath.sim.fidelity.wall_check) and the wall contact parameters of the scene."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mjxcath
-from mjxcath import fidelity
-from mjxcath.presets import TRAINING_DEFAULT, get_sim_preset
+from mjxcath.sim import fidelity
+from mjxcath.sim.presets import TRAINING_DEFAULT, get_sim_preset
 
 
 def test_depth_outside_lumen_side_wall_and_end() -> None:

@@ -23,7 +23,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjxcath.algos.fileio import atomic_open
+from mjxcath.fileio import atomic_open
 
 T = TypeVar("T")
 CONFIG_FILE = "config.json"

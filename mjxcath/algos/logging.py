@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from mjxcath.algos.fileio import atomic_open
+from mjxcath.fileio import atomic_open
 
 ProgressFn = Callable[[int, Mapping[str, Any]], None]
 

@@ -29,11 +29,11 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjxcath.catheter import CATHETER_PRESETS, CatheterConfig
 from mjxcath.envs.base import Env, State
-from mjxcath.phantoms import Phantom, get_phantom
-from mjxcath.physics import PhysicsConfig, check_backend, get_physics
-from mjxcath.scene import Scene, build_scene
+from mjxcath.sim.catheter import CATHETER_PRESETS, CatheterConfig
+from mjxcath.sim.phantoms import Phantom, get_phantom
+from mjxcath.sim.physics import PhysicsConfig, check_backend, get_physics
+from mjxcath.sim.scene import Scene, build_scene
 
 ObsType = Literal["state", "pixels", "both"]
 
@@ -48,15 +48,15 @@ class NavConfig:
     """Configuration of the navigation task (saved with every checkpoint)."""
 
     phantom: str = "tube"
-    """Registered phantom name (``mjxcath.phantoms.list_phantoms()``)."""
+    """Registered phantom name (``mjxcath.sim.phantoms.list_phantoms()``)."""
     target: str | None = None
     """Target site name; None: the phantom's first target (``bca`` for the arches)."""
     catheter: str = "cathsim"
     """Catheter preset: ``cathsim`` (CathSim 2024 guidewire, 84 links) or ``tiny`` (8 links, tests)."""
     physics: str = "cathsim"
-    """Physics preset (``mjxcath.physics.PHYSICS_PRESETS``)."""
+    """Physics preset (``mjxcath.sim.physics.PHYSICS_PRESETS``)."""
     sim: str | None = None
-    """Simulation preset (``mjxcath.presets.SIM_PRESETS``, e.g. ``exact`` or the training default ``nofluid_stiff``): sets catheter and
+    """Simulation preset (``mjxcath.sim.presets.SIM_PRESETS``, e.g. ``exact`` or the training default ``nofluid_stiff``): sets catheter and
     physics together and overrides ``catheter``/``physics``. See docs/FIDELITY.md."""
     impl: str | None = None
     """MJX implementation: ``"warp"``, ``"jax"``, or None to choose (warp on GPU; on CPU jax when it supports the
@@ -135,7 +135,7 @@ class CatheterNavigation(Env):
         """Build the scene and precompute every id; ``catheter``/``phantom``/``physics`` override the presets."""
         self.config = config
         if config.sim is not None:
-            from mjxcath.presets import get_sim_preset
+            from mjxcath.sim.presets import get_sim_preset
 
             sim_cath, sim_phys = get_sim_preset(config.sim)
         else:

@@ -12,8 +12,8 @@ import dataclasses
 
 import numpy as np
 
-from mjxcath.phantoms.base import Phantom
-from mjxcath.phantoms.geometry import arc, vessel_tree_walls
+from mjxcath.sim.phantoms.base import Phantom
+from mjxcath.sim.phantoms.geometry import arc, vessel_tree_walls
 
 
 @dataclasses.dataclass(frozen=True)

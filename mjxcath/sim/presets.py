@@ -6,7 +6,7 @@ ellipsoid fluid derivatives cost ~20x), the number of links (a coarser chain of 
 ``coarsen_catheter``), the physics step (the control step stays 12 ms) and the constraint solver's iteration
 cap and tolerance.
 
-Their fidelity against ``exact`` is measured by ``mjxcath.fidelity`` (``scripts/fidelity.py``; results in
+Their fidelity against ``exact`` is measured by ``mjxcath.sim.fidelity`` (``scripts/fidelity.py``; results in
 ``docs/FIDELITY.md``). A fast preset is acceptable when its mean head deviation from ``exact`` is below 2 mm.
 """
 
@@ -15,13 +15,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-from mjxcath.catheter import CatheterConfig, cathsim
-from mjxcath.physics import PHYSICS_PRESETS, PhysicsConfig
+from mjxcath.sim.catheter import CatheterConfig, cathsim
+from mjxcath.sim.physics import PHYSICS_PRESETS, PhysicsConfig
 
 TRAINING_DEFAULT = "nofluid_stiff"
 """The training default: CathSim 2024 physics without the fluid model and with the stiffest wall contacts MuJoCo
 allows at a 4 ms step (wall ``solref`` 8 ms instead of 20 ms). It is the only preset found that holds the wall in
-the adversarial wall check (``mjxcath.fidelity.wall_check``: full push with full rotation into the wall of tube,
+the adversarial wall check (``mjxcath.sim.fidelity.wall_check``: full push with full rotation into the wall of tube,
 arch1 and arch2; docs/FIDELITY.md, "Wall check"), the trained DDPG policy's head stays in the lumen with it (0 of 4
 episodes outside, like ``nofluid``; ``nofluid_dt12``: 4 of 4), and its mean head deviation from ``exact`` is
 0.49 mm. Same MuJoCo C cost per control step as ``nofluid``. ``nofluid`` (default 20 ms contacts) lets full push +

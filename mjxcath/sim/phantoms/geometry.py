@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjxcath.phantoms.base import WallGeoms
+from mjxcath.sim.phantoms.base import WallGeoms
 
 
 def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from typing import Any, Literal
 
 import jax
@@ -38,7 +37,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjxcath.phantoms.base import Phantom
+from mjxcath.sim.phantoms.base import Phantom
 
 
 @dataclasses.dataclass(frozen=True)
@@ -502,143 +501,3 @@ def stack_frames(prev_stack: jax.Array, new_frame: jax.Array) -> jax.Array:
     """Push ``new_frame`` (..., H, W) into ``prev_stack`` (..., H, W, K): oldest dropped, newest last (channel
     K-1)."""
     return jnp.concatenate([prev_stack[..., 1:], new_frame[..., None].astype(prev_stack.dtype)], axis=-1)
-
-
-def _random_poses(
-    renderer: TopViewRenderer, base_xpos: np.ndarray, base_xmat: np.ndarray, batch: int, seed: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """(batch, ngeom, 3) positions and (batch, ngeom, 3, 3) orientations jittered around a base pose."""
-    rng = np.random.default_rng(seed)
-    xpos = base_xpos[None] + rng.uniform(-0.005, 0.005, (batch, *base_xpos.shape))
-    axis = rng.normal(size=(batch, base_xpos.shape[0], 3))
-    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-    helper = np.where(np.abs(axis[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
-    x = np.cross(helper, axis)
-    x /= np.linalg.norm(x, axis=-1, keepdims=True)
-    y = np.cross(axis, x)
-    xmat = np.tile(base_xmat[None], (batch, 1, 1, 1))
-    xmat[:, renderer.geom_ids] = np.stack([x, y, axis], axis=-1)[:, renderer.geom_ids]
-    return xpos.astype(np.float32), xmat.astype(np.float32)
-
-
-def benchmark_render(
-    renderer: TopViewRenderer,
-    batch: int,
-    model: mujoco.MjModel | None = None,
-    n_iters: int = 20,
-    seed: int = 0,
-    with_target: bool = True,
-) -> dict[str, Any]:
-    """Images per second of ``vmap(renderer)`` on the default device, for ``batch`` random catheter poses.
-
-    Poses: the catheter at ``qpos0`` of ``model`` (or a straight wire in front of the camera when no model is
-    given) with every capsule jittered by +-5 mm and randomly oriented (the cost does not depend on the pose).
-
-    Returns:
-      dict with ``images_per_s``, ``ms_per_batch`` (render_state + draw), ``draw_ms_per_batch`` (draw only,
-      from
-      stored render states), ``compile_s`` (first call, both functions), ``batch``, ``method``,
-      ``patch_size``,
-      ``device``.
-    """
-    n = int(np.max(renderer.geom_ids)) + 1
-    if model is not None:
-        data = mujoco.MjData(model)
-        mujoco.mj_kinematics(model, data)
-        base_xpos, base_xmat = data.geom_xpos.copy(), data.geom_xmat.reshape(-1, 3, 3).copy()
-    else:
-        front = renderer.origin.astype(np.float64)
-        base_xpos = front + np.zeros((n, 3))
-        base_xpos[renderer.geom_ids] += np.linspace(-0.05, 0.05, renderer.num_capsules)[:, None] * np.array(
-            [1.0, 0.3, 0.0]
-        )
-        base_xmat = np.tile(np.eye(3), (n, 1, 1))
-    xpos, xmat = _random_poses(renderer, base_xpos, base_xmat, batch, seed)
-    target = jnp.tile(jnp.asarray(renderer.origin), (batch, 1)) if with_target else None
-
-    full = jax.jit(jax.vmap(lambda p, m, t: renderer(p, m, t)))
-    states = jax.jit(jax.vmap(renderer.render_state))
-    draw = jax.jit(jax.vmap(lambda s, t: renderer.draw(s, t)))
-    xpos_d, xmat_d = jax.device_put(xpos), jax.device_put(xmat)
-    t0 = time.perf_counter()
-    full(xpos_d, xmat_d, target).block_until_ready()
-    rs = states(xpos_d, xmat_d).block_until_ready()
-    draw(rs, target).block_until_ready()
-    compile_s = time.perf_counter() - t0
-
-    def timed(fn: Any, *args: Any) -> float:
-        """Mean seconds per call over n_iters calls."""
-        t = time.perf_counter()
-        for _ in range(n_iters):
-            out = fn(*args)
-        out.block_until_ready()
-        return (time.perf_counter() - t) / n_iters
-
-    sec = timed(full, xpos_d, xmat_d, target)
-    sec_draw = timed(draw, rs, target)
-    return {
-        "images_per_s": batch / sec,
-        "ms_per_batch": 1e3 * sec,
-        "draw_ms_per_batch": 1e3 * sec_draw,
-        "compile_s": compile_s,
-        "batch": batch,
-        "method": renderer.config.method,
-        "patch_size": renderer.patch_size,
-        "device": str(jax.devices()[0]),
-    }
-
-
-def build_render_test_scene(
-    phantom: Phantom | None = None,
-    num_links: int = 30,
-    camera_pos: tuple[float, float, float] = (-0.01, 0.03, 0.2),
-    fovy: float = 45.0,
-    base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0),
-    radius: float = 0.0005,
-    half_length: float = 0.00075,
-    pitch: float = 0.002,
-) -> mujoco.MjModel:
-    """A small stand-alone scene with the project's naming, for render tests and comparisons.
-
-    ``top_camera`` (identity orientation, looking down -z), the phantom's visual mesh as ``phantom_visual``
-    (contype/conaffinity 0), a chain of ``num_links`` capsules ``cath_geom000..`` along +y from ``base_pos``
-    (two hinges, x and y, per link), the ``head`` site at the last capsule's centre and one site per target.
-    """
-    spec = mujoco.MjSpec()
-    spec.compiler.degree = False
-    spec.worldbody.add_camera(name="top_camera", pos=list(camera_pos), fovy=fovy)
-    if phantom is not None:
-        spec.add_mesh(
-            name="phantom_visual_mesh",
-            uservert=np.asarray(phantom.visual_vertices, np.float64).reshape(-1).tolist(),
-            userface=np.asarray(phantom.visual_faces, np.int64).reshape(-1).tolist(),
-        )
-        spec.worldbody.add_geom(
-            name="phantom_visual",
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname="phantom_visual_mesh",
-            contype=0,
-            conaffinity=0,
-            rgba=[0.8, 0.3, 0.3, 1.0],
-        )
-        for name, pos in phantom.targets.items():
-            spec.worldbody.add_site(name=name, pos=np.asarray(pos, float).tolist(), size=[0.002, 0, 0])
-    parent = spec.worldbody.add_body(
-        name="catheter_mount", pos=list(base_pos), quat=[0.5**0.5, -(0.5**0.5), 0, 0]
-    )
-    for i in range(num_links):
-        body = parent.add_body(name=f"cath_link{i:03d}", pos=[0, 0, 0 if i == 0 else pitch])
-        if i > 0:
-            for ax in ([1.0, 0, 0], [0, 1.0, 0]):
-                body.add_joint(type=mujoco.mjtJoint.mjJNT_HINGE, axis=ax, pos=[0, 0, -0.5 * pitch])
-        body.add_geom(
-            name=f"cath_geom{i:03d}",
-            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            size=[radius, half_length, 0],
-            mass=1e-5,
-            rgba=[0.1, 0.1, 0.1, 1.0],
-        )
-        if i == num_links - 1:
-            body.add_site(name="head", pos=[0, 0, 0], size=[radius, 0, 0])
-        parent = body
-    return spec.compile()

@@ -1,4 +1,4 @@
-"""Episode videos and filmstrips from greyscale (or RGB) frames.
+"""Pictures of episodes: videos, filmstrips (grids and titled rows) and MuJoCo 3-D views.
 
 MP4 through imageio's ffmpeg plugin when ``imageio-ffmpeg`` is installed, otherwise an animated GIF (imageio's
 Pillow plugin) next to the requested path. Frames are uint8 arrays: one episode ``(T, H, W)`` / ``(T, H, W,
@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
+from typing import Any
 
 import numpy as np
 
@@ -125,3 +126,105 @@ def write_filmstrip(
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     iio.imwrite(path, strip)
     return strip
+
+
+def strip_indices(length: int, num: int) -> np.ndarray:
+    """``num`` evenly spaced indices in [0, length - 1] (fewer if the episode is shorter). ``-> (n,)`` int."""
+    return np.unique(np.linspace(0, max(length - 1, 0), max(1, min(num, length))).round().astype(int))
+
+
+def save_filmstrip(path: str, images: np.ndarray, times: np.ndarray, title: str = "") -> str:
+    """A row of images with ``t = ... s`` under each, as a PNG (matplotlib).
+
+    Args:
+      path: PNG path.
+      images: (n, H, W) greyscale or (n, H, W, 3) RGB uint8 (a trailing channel of 1 is dropped).
+      times: (n,) seconds.
+      title: figure title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    imgs = np.asarray(images)
+    if imgs.ndim == 4 and imgs.shape[-1] == 1:
+        imgs = imgs[..., 0]
+    n = len(imgs)
+    fig, axes = plt.subplots(1, n, figsize=(2.1 * n, 2.5), squeeze=False)
+    for ax, img, t in zip(axes[0], imgs, times, strict=True):
+        ax.imshow(img, cmap="gray" if img.ndim == 2 else None, vmin=0, vmax=255)
+        ax.set_title(f"t = {t:.2f} s", fontsize=9)
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def render_3d(
+    model: Any,
+    qpos: np.ndarray,
+    mocap_pos: np.ndarray,
+    lookat: np.ndarray,
+    distance: float = 0.32,
+    azimuth: float = 135.0,
+    elevation: float = -35.0,
+    size: int = 320,
+    geom_rgba: dict[int, tuple[float, float, float, float]] | None = None,
+) -> np.ndarray:
+    """MuJoCo offscreen renders of recorded states from an oblique free camera.
+
+    Args:
+      model: the env's ``mujoco.MjModel``.
+      qpos: (n, nq) recorded joint positions.
+      mocap_pos: (nmocap, 3) mocap positions of the episode (the insertion point).
+      lookat: (3,) point the camera looks at.
+      distance, azimuth, elevation: free-camera placement (m, degrees).
+      size: image side (pixels).
+      geom_rgba: geom id -> RGBA used for this rendering only (e.g. a translucent vessel wall).
+    Returns:
+      (n, size, size, 3) uint8 RGB.
+    """
+    import mujoco
+
+    saved = model.geom_rgba.copy(), model.geom_matid.copy()
+    for g, rgba in (geom_rgba or {}).items():
+        model.geom_rgba[g] = rgba
+        model.geom_matid[g] = -1  # a material's colour would override geom_rgba
+    data = mujoco.MjData(model)
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    out = []
+    try:
+        with mujoco.Renderer(model, size, size) as renderer:
+            for q in qpos:
+                data.qpos[:] = q
+                data.mocap_pos[:] = mocap_pos
+                mujoco.mj_forward(model, data)
+                renderer.update_scene(data, camera=cam)
+                out.append(renderer.render().copy())
+    finally:
+        model.geom_rgba[:], model.geom_matid[:] = saved
+    return np.stack(out)
+
+
+def view_of(
+    model: Any, geoms: np.ndarray, qpos: np.ndarray, mocap_pos: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """``(lookat (3,), distance)`` framing the given geoms (e.g. the vessel walls) at a recorded state."""
+    import mujoco
+
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    data.mocap_pos[:] = mocap_pos
+    mujoco.mj_forward(model, data)
+    g = np.asarray(geoms, int)
+    r = model.geom_rbound[g][:, None]
+    lo = (data.geom_xpos[g] - r).min(axis=0)
+    hi = (data.geom_xpos[g] + r).max(axis=0)
+    return (lo + hi) / 2.0, 0.9 * float(np.linalg.norm(hi - lo))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from mjxcath.phantoms.base import Phantom
+from mjxcath.sim.phantoms.base import Phantom
 
 _REGISTRY: dict[str, Callable[..., Phantom]] = {}
 

@@ -7,9 +7,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from mjxcath.catheter import WALL_CONAFFINITY, CatheterConfig, add_catheter
-from mjxcath.phantoms.base import Phantom
-from mjxcath.physics import PhysicsConfig
+from mjxcath.sim.catheter import WALL_CONAFFINITY, CatheterConfig, add_catheter
+from mjxcath.sim.phantoms.base import Phantom
+from mjxcath.sim.physics import PhysicsConfig
 
 _INTEGRATORS = {
     "euler": mujoco.mjtIntegrator.mjINT_EULER,

@@ -24,12 +24,12 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from mjxcath.catheter import CatheterConfig
-from mjxcath.phantoms import get_phantom
-from mjxcath.phantoms.base import Phantom
-from mjxcath.physics import PhysicsConfig
-from mjxcath.presets import get_sim_preset
-from mjxcath.scene import Scene, build_scene
+from mjxcath.sim.catheter import CatheterConfig
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.phantoms.base import Phantom
+from mjxcath.sim.physics import PhysicsConfig
+from mjxcath.sim.presets import get_sim_preset
+from mjxcath.sim.scene import Scene, build_scene
 
 ACCEPT_MEAN_HEAD_MM = 2.0
 """A fast preset is acceptable when its mean head deviation from the reference is below this (mm)."""

@@ -20,7 +20,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from mjxcath.phantoms.base import Phantom, WallGeoms
+from mjxcath.sim.phantoms.base import Phantom, WallGeoms
 
 CATHSIM_INSERTION_POS = (0.0, 0.0185, 0.0)
 """Where CathSim's catheter tip sits at reset (descending aorta), metres."""

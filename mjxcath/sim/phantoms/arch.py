@@ -36,13 +36,13 @@ import dataclasses
 
 import numpy as np
 
-from mjxcath.phantoms.base import Phantom
-from mjxcath.phantoms.geometry import (
+from mjxcath.sim.phantoms.base import Phantom
+from mjxcath.sim.phantoms.geometry import (
     cap_end,
     clipped_tree_walls,
     inside_lumen,
 )
-from mjxcath.phantoms.registry import register_phantom
+from mjxcath.sim.phantoms.registry import register_phantom
 
 CATHETER_RADIUS = 0.0005
 """Catheter radius (m) the anatomy is sized for."""
