@@ -17,11 +17,29 @@ def small_tube():
     return make_tube(TubeParams(n_around=8, spacing=0.012, stave_radius=0.002))
 
 
-def tiny_jax_env(**overrides) -> mjxcath.CatheterNavigation:
-    """Tiny catheter (8 links) in the small tube, impl="jax", CathSim options without fluid."""
-    kw = dict(impl="jax", catheter="tiny", physics="cathsim_nofluid", phantom_obj=small_tube())
+def tiny_env(impl: str = "c", **overrides) -> mjxcath.CatheterNavigation:
+    """Tiny catheter (8 links, the ``tiny`` sim preset: CathSim options without fluid) in the small tube."""
+    kw = dict(impl=impl, sim="tiny", phantom_obj=small_tube())
     kw.update(overrides)
     return mjxcath.make("navigate", **kw)
+
+
+def tiny_jax_env(**overrides) -> mjxcath.CatheterNavigation:
+    """``tiny_env`` under MJX ``impl="jax"``."""
+    return tiny_env("jax", **overrides)
+
+
+def poison_qvel(env: mjxcath.CatheterNavigation, data, index: int):
+    """Batched physics state ``data`` with env ``index``'s joint velocities set to NaN (any backend)."""
+    if env.impl == "c":
+        import jax.numpy as jnp
+
+        state = np.array(data.state)
+        f64 = state.view(np.float64)
+        nq = env.mj_model.nq
+        f64[index, 1 + nq : 1 + nq + env.mj_model.nv] = np.nan  # mjSTATE_FULLPHYSICS: time, qpos, qvel, ...
+        return data.replace(state=jnp.asarray(state))
+    return data.replace(qvel=data.qvel.at[index].set(np.nan))
 
 
 def build_render_test_scene(

@@ -1,17 +1,25 @@
-"""Navigation env behaviour on a tiny catheter with impl="jax": shapes, resets, termination, bad input."""
+"""Navigation env behaviour on a tiny catheter: shapes, resets, termination, bad input.
+
+The contract tests run on the MuJoCo C backend (fast to compile); those that touch the physics state run on
+MuJoCo C and MJX ``impl="jax"`` both (backend parity of trajectories is in test_parity.py)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import tiny_jax_env
+from helpers import poison_qvel, tiny_env
 
 B = 3
 
 
+@pytest.fixture(scope="module", params=["c", "jax"])
+def env(request):
+    return tiny_env(request.param, max_episode_steps=4, num_envs=B, obs_type="state")
+
+
 @pytest.fixture(scope="module")
-def env():
-    return tiny_jax_env(max_episode_steps=4, num_envs=B)
+def c_env():
+    return tiny_env("c", max_episode_steps=4, num_envs=B, obs_type="state")
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +43,7 @@ def test_reset_is_deterministic_and_perturbs_insertion(env, fns):
     assert np.all(disp <= 1e-3 + 1e-7) and np.all(disp > 0)
     assert len({tuple(np.round(p, 9)) for p in np.asarray(s1.data.mocap_pos[:, 0])}) == B
     # head sits at the displaced insertion point, straight wire
-    head = np.asarray(s1.data.site_xpos[:, env.scene.head_site])
+    head = np.asarray(s1.info["head"])
     np.testing.assert_allclose(
         head - env.scene.phantom.insertion_pos, np.asarray(s1.data.mocap_pos[:, 0]) - mount, atol=1e-6
     )
@@ -75,24 +83,28 @@ def test_autoreset_restores_initial_state(env, fns):
     assert np.all(np.asarray(s.info["final_obs"])[:, 0] > 0.01)
     assert np.all(np.asarray(s.obs)[:, 0] == 0.0)
     # final_head is the pushed-in head of the ended episode; the data holds the reset head
-    head = env.scene.head_site
-    pushed = np.linalg.norm(
-        np.asarray(s.info["final_head"]) - np.asarray(s0.data.site_xpos[:, head]), axis=-1
-    )
+    pushed = np.linalg.norm(np.asarray(s.info["final_head"]) - np.asarray(s0.info["head"]), axis=-1)
     assert np.all(pushed > 0.005), pushed
+    # info["head"] is the new episode's: the straight wire at its own displaced insertion point
+    mount = np.asarray(env.mj_model.body_pos[env.mj_model.body_mocapid >= 0][0])
     np.testing.assert_allclose(
-        np.asarray(s0.info["final_head"]), np.asarray(s0.data.site_xpos[:, head]), atol=1e-6
+        np.asarray(s.info["head"]) - env.scene.phantom.insertion_pos,
+        np.asarray(s.data.mocap_pos[:, 0]) - mount,
+        atol=1e-6,
     )
+    np.testing.assert_allclose(np.asarray(s0.info["final_head"]), np.asarray(s0.info["head"]), atol=1e-6)
 
 
 def test_nan_action_replaced_and_counted(env, fns):
     reset, step, _ = fns
     s = reset(jax.random.split(jax.random.PRNGKey(3), B))
     a = jnp.array([[jnp.nan, 0.0], [0.3, jnp.inf], [0.3, 0.0]], jnp.float32)
-    s = step(s, a)
-    np.testing.assert_array_equal(np.asarray(s.metrics["nan_actions"]), [1, 1, 0])
-    assert np.all(np.isfinite(np.asarray(s.data.qpos)))
-    assert float(s.data.ctrl[0, 0]) == 0.0 and float(s.data.ctrl[1, 1]) == 0.0
+    out = step(s, a)
+    np.testing.assert_array_equal(np.asarray(out.metrics["nan_actions"]), [1, 1, 0])
+    assert np.all(np.isfinite(np.asarray(out.data.qpos)))
+    # a non-finite entry acts as 0: the same step as with the zeroed action
+    zeroed = step(s, jnp.array([[0.0, 0.0], [0.3, 0.0], [0.3, 0.0]], jnp.float32))
+    np.testing.assert_array_equal(np.asarray(out.data.qpos), np.asarray(zeroed.data.qpos))
 
 
 def test_diverged_env_is_reset_without_touching_others(env, fns):
@@ -101,7 +113,7 @@ def test_diverged_env_is_reset_without_touching_others(env, fns):
     a = jnp.tile(jnp.array([0.5, 0.5], jnp.float32), (B, 1))
     s = step(s, a)
     clean = step(s, a)
-    poisoned = s.replace(data=s.data.replace(qvel=s.data.qvel.at[1].set(jnp.nan)))
+    poisoned = s.replace(data=poison_qvel(env, s.data, 1))
     out = step(poisoned, a)
     np.testing.assert_array_equal(np.asarray(out.metrics["diverged"]), [0, 1, 0])
     np.testing.assert_array_equal(np.asarray(out.done), [0, 1, 0])
@@ -122,15 +134,14 @@ def test_diverged_env_is_reset_without_touching_others(env, fns):
         (np.zeros(2, np.int32), TypeError, "floating-point"),
     ],
 )
-def test_bad_action_raises_clear_error(env, fns, action, err, match):
-    reset, _, _ = fns
-    s = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(0), B)))
+def test_bad_action_raises_clear_error(c_env, action, err, match):
+    s = jax.jit(c_env.reset)(jax.random.PRNGKey(0))
     with pytest.raises(err, match=match):
-        jax.jit(env.step)(s, action)  # the shape/dtype check runs at trace time, before any physics
+        jax.jit(c_env.step)(s, action)  # the shape/dtype check runs at trace time, before any physics
 
 
 def test_success_terminates_with_bonus():
-    env = tiny_jax_env(delta=1.0)  # every head position is within 1 m of the target
+    env = tiny_env(delta=1.0, obs_type="state")  # every head position is within 1 m of the target
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))
     s = jax.jit(env.step)(s, jnp.zeros(2, jnp.float32))
     assert float(s.reward) == 10.0 and float(s.done) == 1 and float(s.info["terminated"]) == 1
@@ -138,12 +149,14 @@ def test_success_terminates_with_bonus():
 
 
 def test_env_state_checkpoint_roundtrip(env, fns, tmp_path):
-    """Physics data has zero-size leaves (e.g. ``act``): checkpoints must still save and restore it exactly."""
+    """The physics state checkpoints and restores exactly (MJX data has zero-size leaves, e.g. ``act``; MuJoCo
+    C's state is float64 bits in uint32)."""
     from mjxcath.algos.checkpoint import Checkpointer
 
     reset, _, _ = fns
     s = reset(jax.random.split(jax.random.PRNGKey(5), B))
-    assert any(np.size(x) == 0 for x in jax.tree.leaves(s))
+    if env.impl == "jax":
+        assert any(np.size(x) == 0 for x in jax.tree.leaves(s))
     ckpt = Checkpointer(str(tmp_path))
     ckpt.save(7, s)
     restored = ckpt.restore(s)
@@ -156,13 +169,15 @@ def test_autoreset_candidate_matches_full_reset(env):
     """The cheap auto-reset (shifted initial kinematics, no per-env forward) gives reset()'s observation."""
     key = jax.random.PRNGKey(11)
     full = jax.jit(env.reset)(key)
-    data, obs, _ = jax.jit(env._autoreset_candidate)(key)
+    data, ro = jax.jit(env._autoreset_candidate)(key)
+    obs, _ = env._observe(ro, None)
     np.testing.assert_allclose(np.asarray(obs), np.asarray(full.obs), atol=1e-6)
     np.testing.assert_array_equal(np.asarray(data.mocap_pos), np.asarray(full.data.mocap_pos))
     np.testing.assert_array_equal(np.asarray(data.qpos), np.asarray(full.data.qpos))
 
 
-def test_outside_lumen_check(env):
+def test_outside_lumen_check(c_env):
+    env = c_env
     """The head starts inside the lumen; points far outside the wall are flagged."""
     phantom = env.scene.phantom
     assert not bool(env.outside_lumen(jnp.asarray(phantom.insertion_pos, jnp.float32)))
@@ -177,7 +192,7 @@ def test_outside_lumen_check(env):
 def test_pixel_obs_for_1024_envs_under_jit_vmap():
     """Image observations for 1024 envs in one jitted, vmapped step (no host round-trip per env)."""
     n = 1024
-    env = tiny_jax_env(obs_type="pixels", num_envs=n, image_size=64)
+    env = tiny_env(obs_type="pixels", num_envs=n, image_size=64)
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
     s = jax.jit(jax.vmap(env.step))(s, jnp.tile(jnp.array([1.0, 0.0], jnp.float32), (n, 1)))
     assert s.obs.shape == (n, 64, 64, 1) and s.obs.dtype == jnp.uint8

@@ -9,6 +9,10 @@
 | truncation | ``max_episode_steps`` control steps (kept apart from termination in ``info["truncation"]``) |
 | reset | catheter straight, slider at 0, insertion point displaced uniformly inside a ball of radius ``insertion_noise`` (from the PRNG key) |
 
+Physics backends (``impl``, ``mjxcath.sim.backends``): MuJoCo C over the whole batch through one host callback
+(``"c"``, the default on a CPU), MuJoCo Warp (``"warp"``, the default on a GPU) or MJX's JAX pipeline (``"jax"``);
+the env reads every backend through the same ``Readout``.
+
 Per-step metrics: ``distance``, ``success``, ``wall_force`` (sum of the normal forces of catheter-wall contacts, N,
 from the constraint forces), ``max_contact_force`` (largest single catheter-wall contact force), ``force_proxy``
 (CathSim's proxy: norm of the constraint force on the first three DOFs), ``num_contacts`` (active catheter-wall
@@ -27,42 +31,37 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjxcath.envs.base import Env, State
-from mjxcath.sim.catheter import CATHETER_PRESETS, CatheterConfig
+from mjxcath.sim.backends import Readout, make_backend
+from mjxcath.sim.catheter import CatheterConfig
 from mjxcath.sim.phantoms import Phantom, get_phantom
-from mjxcath.sim.physics import PhysicsConfig, check_backend, get_physics
+from mjxcath.sim.physics import IMPLS, PhysicsConfig
+from mjxcath.sim.presets import TRAINING_DEFAULT, get_sim_preset
 from mjxcath.sim.scene import Scene, build_scene
 
 ObsType = Literal["state", "pixels", "both"]
 
-_CONTACT_ROWS = (
-    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
-    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
-)
-
 
 @dataclasses.dataclass(frozen=True)
 class NavConfig:
-    """Configuration of the navigation task (saved with every checkpoint)."""
+    """Configuration of the navigation task (saved with every run). The defaults are the training defaults."""
 
-    phantom: str = "tube"
+    phantom: str = "arch1"
     """Registered phantom name (``mjxcath.sim.phantoms.list_phantoms()``)."""
     target: str | None = None
     """Target site name; None: the phantom's first target (``bca`` for the arches)."""
-    catheter: str = "cathsim"
-    """Catheter preset: ``cathsim`` (CathSim 2024 guidewire, 84 links) or ``tiny`` (8 links, tests)."""
-    physics: str = "cathsim"
-    """Physics preset (``mjxcath.sim.physics.PHYSICS_PRESETS``)."""
-    sim: str | None = None
-    """Simulation preset (``mjxcath.sim.presets.SIM_PRESETS``, e.g. ``exact`` or the training default ``nofluid_stiff``): sets catheter and
-    physics together and overrides ``catheter``/``physics``. See docs/FIDELITY.md."""
+    sim: str = TRAINING_DEFAULT
+    """Simulation preset (``mjxcath.sim.presets.SIM_PRESETS``): the catheter and the physics options together.
+    ``nofluid_stiff`` (training default), ``exact`` (CathSim 2024), ``tiny`` (8-link wire for tests); see
+    docs/FIDELITY.md. Custom catheters or physics: pass ``catheter=`` / ``physics=`` objects to the env."""
     impl: str | None = None
-    """MJX implementation: ``"warp"``, ``"jax"``, or None to choose (warp on GPU; on CPU jax when it supports the
-    preset and phantom, else warp)."""
+    """Physics backend: ``"c"`` (MuJoCo C on all host cores), ``"warp"`` (MuJoCo Warp), ``"jax"`` (MJX), or
+    None: warp on a GPU, C otherwise."""
     num_envs: int = 1
     """How many envs will be vmapped together; sizes MJX-warp's contact pool (summed over envs)."""
+    num_threads: int | None = None
+    """Host threads of the MuJoCo C backend; None: every core this process may use."""
     naconmax_per_env: int | None = None
     """MJX-warp contact capacity per env; None: the physics preset's."""
     njmax: int | None = None
@@ -74,8 +73,8 @@ class NavConfig:
     """Truncation length in control steps (paper: 2000)."""
     insertion_noise: float = 0.001
     """Radius of the ball in which the insertion point is displaced at reset (m)."""
-    obs_type: ObsType = "state"
-    """Observation: state vector, top-view pixels, or both."""
+    obs_type: ObsType = "pixels"
+    """Observation: state vector, top-view pixels (the paper's), or both."""
     image_size: int = 128
     """Side of the square top-view image (pixels)."""
     frame_stack: int = 1
@@ -84,41 +83,27 @@ class NavConfig:
     """Draw the target marker into pixel observations."""
 
     def __post_init__(self) -> None:
-        if self.delta <= 0:
-            raise ValueError(f"NavConfig.delta must be > 0 (metres), got {self.delta}")
-        if self.max_episode_steps < 1:
-            raise ValueError(f"NavConfig.max_episode_steps must be >= 1, got {self.max_episode_steps}")
-        if self.obs_type not in ("state", "pixels", "both"):
-            raise ValueError(f"NavConfig.obs_type must be 'state', 'pixels' or 'both', got {self.obs_type!r}")
-        if self.num_envs < 1 or self.frame_stack < 1 or self.image_size < 8:
-            raise ValueError("NavConfig needs num_envs >= 1, frame_stack >= 1 and image_size >= 8")
-        if self.catheter not in CATHETER_PRESETS:
-            raise ValueError(
-                f"unknown catheter preset {self.catheter!r}; presets: {sorted(CATHETER_PRESETS)}"
-            )
+        def need(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ValueError(f"NavConfig.{msg}")
 
-
-# impl="jax" has no broadphase: it compiles every catheter-link x wall-geom pair; beyond this many pairs (or a long
-# chain, whose XLA-CPU compile grows fast) MuJoCo Warp is the better CPU backend too.
-JAX_MAX_PAIRS = 20_000
-JAX_MAX_LINKS = 32
-
-
-def choose_impl(physics: PhysicsConfig, phantom: Phantom, catheter: CatheterConfig | None = None) -> str:
-    """Default MJX implementation for this machine, preset, phantom and catheter."""
-    if jax.default_backend() == "gpu":
-        return "warp"
-    if catheter is not None and (
-        catheter.total_links > JAX_MAX_LINKS or catheter.total_links * phantom.num_wall_geoms > JAX_MAX_PAIRS
-    ):
-        return "warp"
-    try:
-        check_backend(
-            physics, "jax", has_mesh_walls=bool(phantom.meshes), requires_impl=phantom.requires_impl
+        need(self.delta > 0, f"delta must be > 0 (metres), got {self.delta}")
+        need(self.max_episode_steps >= 1, f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        need(self.insertion_noise >= 0, f"insertion_noise must be >= 0 (metres), got {self.insertion_noise}")
+        need(
+            self.obs_type in ("state", "pixels", "both"),
+            f"obs_type must be 'state', 'pixels' or 'both', got {self.obs_type!r}",
         )
-    except ValueError:
-        return "warp"
-    return "jax"
+        need(
+            self.impl is None or self.impl in IMPLS, f"impl must be one of {IMPLS} or None, got {self.impl!r}"
+        )
+        need(self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}")
+        need(self.frame_stack >= 1, f"frame_stack must be >= 1, got {self.frame_stack}")
+        need(self.image_size >= 8, f"image_size must be >= 8, got {self.image_size}")
+        need(
+            self.num_threads is None or self.num_threads >= 1,
+            f"num_threads must be >= 1, got {self.num_threads}",
+        )
 
 
 class CatheterNavigation(Env):
@@ -132,14 +117,9 @@ class CatheterNavigation(Env):
         phantom: Phantom | None = None,
         physics: PhysicsConfig | None = None,
     ) -> None:
-        """Build the scene and precompute every id; ``catheter``/``phantom``/``physics`` override the presets."""
+        """Build the scene and the physics backend; ``catheter``/``phantom``/``physics`` override the presets."""
         self.config = config
-        if config.sim is not None:
-            from mjxcath.sim.presets import get_sim_preset
-
-            sim_cath, sim_phys = get_sim_preset(config.sim)
-        else:
-            sim_cath, sim_phys = CATHETER_PRESETS[config.catheter](), get_physics(config.physics)
+        sim_cath, sim_phys = get_sim_preset(config.sim)
         cath = catheter if catheter is not None else sim_cath
         phan = phantom if phantom is not None else get_phantom(config.phantom)
         phys = physics if physics is not None else sim_phys
@@ -148,23 +128,18 @@ class CatheterNavigation(Env):
         }
         if capacity:
             phys = dataclasses.replace(phys, **capacity)
-        self.impl = config.impl if config.impl is not None else choose_impl(phys, phan, cath)
-        check_backend(phys, self.impl, has_mesh_walls=bool(phan.meshes), requires_impl=phan.requires_impl)
         self.target_name = config.target if config.target is not None else next(iter(phan.targets))
         phan.target(self.target_name)  # clear error for an unknown target
         self.scene: Scene = build_scene(cath, phan, phys)
         m = self.scene.model
         self.mj_model = m
-        self.mjx_model = mjx.put_model(m, impl=self.impl)
-        kwargs: dict[str, Any] = {}
-        if self.impl == "warp":
-            kwargs = dict(naconmax=phys.naconmax_per_env * config.num_envs, njmax=phys.njmax)
-        self._data0 = mjx.make_data(m, impl=self.impl, **kwargs)
+        self.physics = make_backend(self.scene, config.impl, config.num_envs, config.num_threads)
+        self.impl: str = self.physics.impl
+        self._initial = jax.tree.map(jnp.asarray, self.physics.initial_readout())
+        self._mocap0 = jnp.asarray(
+            mujoco.MjData(m).mocap_pos, jnp.float32
+        )  # the model's mocap body positions
         self._target = jnp.asarray(m.site_pos[self.scene.target_sites[self.target_name]], jnp.float32)
-        self._mount_body = m.body_mocapid.tolist().index(self.scene.mount_mocap)
-        self._mount0 = jnp.asarray(m.body_pos[self._mount_body])
-        self._wall_lo = int(self.scene.wall_geoms[0]) if len(self.scene.wall_geoms) else -1
-        self._wall_hi = int(self.scene.wall_geoms[-1]) + 1 if len(self.scene.wall_geoms) else -1
         # lumen centerlines (all branches) for the outside-lumen check: segments (S, 2, 3) and radii (S,)
         segs, rads = [], []
         for cl in (phan.lumen or phan.centerlines).values():
@@ -175,7 +150,7 @@ class CatheterNavigation(Env):
         self._lumen_radii = jnp.asarray(np.concatenate(rads), jnp.float32) if rads else None
         self._renderer = None
         if config.obs_type in ("pixels", "both"):
-            from mjxcath.render import TopViewRenderer  # optional heavy dependency of pixel obs
+            from mjxcath.render import TopViewRenderer
 
             self._renderer = TopViewRenderer(
                 m,
@@ -199,7 +174,7 @@ class CatheterNavigation(Env):
     @property
     def state_obs_size(self) -> int:
         """Length of the state observation vector."""
-        return 2 * self.mj_model.nq + 6
+        return self.mj_model.nq + self.mj_model.nv + 6
 
     @property
     def observation_shape(self) -> Any:
@@ -219,18 +194,20 @@ class CatheterNavigation(Env):
     def reset(self, rng: jax.Array) -> State:
         """Straight catheter, slider at 0, insertion point displaced uniformly in a ball (deterministic per key)."""
         rng, k_dir, k_rad = jax.random.split(rng, 3)
-        d = self._reset_data(k_dir, k_rad)
+        d = self.physics.reset(self._mocap_pos(k_dir, k_rad))
+        ro = self.physics.readout(d)
         zero = jnp.zeros((), jnp.float32)
-        metrics = self._metrics(d, nan_actions=zero, diverged=zero, reward_success=zero)
+        metrics = self._metrics(ro, nan_actions=zero, diverged=zero, reward_success=zero)
         metrics["reward/distance"] = zero
-        obs, render_state = self._observe(d, None)
+        obs, render_state = self._observe(ro, None)
         info = {
             "rng": rng,
             "steps": jnp.zeros((), jnp.int32),
             "truncation": zero,
             "terminated": zero,
             "final_obs": obs,
-            "final_head": d.site_xpos[self.scene.head_site].astype(jnp.float32),
+            "final_head": ro.head,
+            "head": ro.head,
         }
         if render_state is not None:
             info["render_state"] = render_state
@@ -242,17 +219,11 @@ class CatheterNavigation(Env):
         action = self._check_action(action)
         finite = jnp.all(jnp.isfinite(action))
         action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
-        d = state.data.replace(ctrl=action.astype(state.data.ctrl.dtype))
+        d = self.physics.step(state.data, action)
+        ro = self.physics.readout(d)
 
-        mx = self._model_for(d)
-
-        def substep(d, _):
-            return mjx.step(mx, d), None
-
-        d, _ = jax.lax.scan(substep, d, None, length=self.scene.physics.substeps)
-
-        diverged = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
-        head = d.site_xpos[self.scene.head_site]
+        diverged = ~ro.finite
+        head = ro.head
         dist = jnp.linalg.norm(head - self._target)
         success = (dist <= self.config.delta) & ~diverged
         prev_dist = state.metrics["distance"]
@@ -264,16 +235,19 @@ class CatheterNavigation(Env):
 
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         metrics = self._metrics(
-            d, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
+            ro, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
         )
         metrics["reward/distance"] = jnp.where(success, 0.0, reward).astype(jnp.float32)
-        obs, render_state = self._observe(d, state.info.get("render_state"))
+        obs, render_state = self._observe(ro, state.info.get("render_state"))
         # a diverged state must not leak into observations: keep the last finite ones
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
+        # head after this step, before any auto-reset (the last finite one if the step diverged)
+        final_head = jnp.where(diverged, state.info["final_head"], head)
 
         rng, k_reset = jax.random.split(state.info["rng"])
-        reset_data, reset_obs, reset_render_state = self._autoreset_candidate(k_reset)
-        data = d.where(done, reset_data)
+        reset_data, reset_ro = self._autoreset_candidate(k_reset)
+        reset_obs, reset_render_state = self._observe(reset_ro, None)
+        data = self.physics.where(done, reset_data, d)
         next_obs = jax.tree.map(lambda r, o: jnp.where(done, r, o), reset_obs, obs)
         info = {
             "rng": rng,
@@ -281,8 +255,8 @@ class CatheterNavigation(Env):
             "truncation": f32(truncated),
             "terminated": f32(terminated),
             "final_obs": obs,
-            # head after this step, before any auto-reset (the last finite one if the step diverged)
-            "final_head": jnp.where(diverged, state.info["final_head"], head).astype(jnp.float32),
+            "final_head": final_head,
+            "head": jnp.where(done, reset_ro.head, final_head),
         }
         if render_state is not None:
             render_state = jnp.where(diverged, state.info["render_state"], render_state)
@@ -311,58 +285,34 @@ class CatheterNavigation(Env):
         direction = direction / jnp.maximum(jnp.linalg.norm(direction), 1e-12)
         return self.config.insertion_noise * jax.random.uniform(k_rad) ** (1.0 / 3.0) * direction
 
-    def _raw_reset_data(self, offset: jax.Array):
-        """Initial physics state with the mount displaced by ``offset``, before any kinematics."""
-        mocap_pos = self._data0.mocap_pos.at[self.scene.mount_mocap].set(self._mount0 + offset)
-        return self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+    def _mocap_pos(self, k_dir: jax.Array, k_rad: jax.Array) -> jax.Array:
+        """Mocap positions (nmocap, 3) with the catheter mount displaced by the insertion offset."""
+        offset = self._insertion_offset(k_dir, k_rad)
+        return self._mocap0.at[self.scene.mount_mocap].add(offset)
 
-    def _reset_data(self, k_dir: jax.Array, k_rad: jax.Array):
-        d = self._raw_reset_data(self._insertion_offset(k_dir, k_rad))
-        return mjx.forward(self._model_for(d), d)
+    def _autoreset_candidate(self, key: jax.Array) -> tuple[Any, Readout]:
+        """(physics state, readout) of a new episode for auto-reset, without a per-env ``mj_forward``.
 
-    def _autoreset_candidate(self, key: jax.Array):
-        """(data, obs, render state) of a new episode for auto-reset, without a per-env ``mjx.forward``.
-
-        A reset catheter is the straight initial wire translated rigidly by the insertion offset, so its geom and
-        site positions are the (unbatched, computed once per batch) initial kinematics plus the offset. The data
-        carries no kinematics: the next ``mjx.step`` recomputes them from qpos and mocap_pos. Same keys as
-        ``reset(key)``, and the same observation up to float rounding (tested).
+        A reset catheter is the straight initial wire translated rigidly by the insertion offset, so its readout
+        is the initial readout (computed once) plus the offset. The physics state carries no kinematics: the
+        next step recomputes them. Same keys as ``reset(key)``, and the same observation up to float rounding
+        (tested).
         """
         _, k_dir, k_rad = jax.random.split(key, 3)
         offset = self._insertion_offset(k_dir, k_rad)
-        d0 = self._raw_reset_data(jnp.zeros(3))
-        view = mjx.forward(self._model_for(d0), d0)  # depends on no batched input: computed once under vmap
-        cath = jnp.zeros(self.mj_model.ngeom, bool).at[self.scene.catheter_geoms].set(True)
-        geom_xpos = jnp.where(cath[:, None], view.geom_xpos + offset, view.geom_xpos)
-        site_xpos = view.site_xpos.at[self.scene.head_site].add(offset)
-        view = view.replace(
-            geom_xpos=geom_xpos.astype(view.geom_xpos.dtype), site_xpos=site_xpos.astype(view.site_xpos.dtype)
-        )
-        obs, render_state = self._observe(view, None)
-        return self._raw_reset_data(offset), obs, render_state
+        mocap = self._mocap0.at[self.scene.mount_mocap].add(offset)
+        ro = self._initial.translated(offset)
+        return self.physics.reset_unsettled(mocap, ro), ro
 
-    def _model_for(self, d):
-        """The MJX model for this env's insertion point.
-
-        MuJoCo C and MJX-warp move the children of a mocap body with ``mocap_pos``; MJX ``impl="jax"`` only moves
-        the mocap body itself, so there the mount's ``body_pos`` model field is set per env (a batched model leaf
-        under vmap).
-        """
-        if self.impl != "jax":
-            return self.mjx_model
-        pos = d.mocap_pos[self.scene.mount_mocap].astype(self.mjx_model.body_pos.dtype)
-        return self.mjx_model.replace(body_pos=self.mjx_model.body_pos.at[self._mount_body].set(pos))
-
-    def state_observation(self, d) -> jax.Array:
+    def state_observation(self, ro: Readout) -> jax.Array:
         """State vector: qpos, qvel, head position, target position (float32)."""
-        head = d.site_xpos[self.scene.head_site]
-        return jnp.concatenate([d.qpos, d.qvel, head, self._target]).astype(jnp.float32)
+        return jnp.concatenate([ro.qpos, ro.qvel, ro.head, self._target]).astype(jnp.float32)
 
-    def _observe(self, d, prev_render_state):
+    def _observe(self, ro: Readout, prev_render_state):
         """Observation and (for pixels) the compact render state (frame_stack, n_caps, 6) float16."""
         if self._renderer is None:
-            return self.state_observation(d), None
-        frame = self._renderer.render_state(d.geom_xpos, d.geom_xmat)
+            return self.state_observation(ro), None
+        frame = self._renderer.capsule_state(ro.cath_pos, ro.cath_axis)
         k = self.config.frame_stack
         if prev_render_state is None:
             render_state = jnp.repeat(frame[None], k, axis=0)
@@ -371,7 +321,7 @@ class CatheterNavigation(Env):
         pixels = self.render_from_state(render_state)
         if self.config.obs_type == "pixels":
             return pixels, render_state
-        return {"pixels": pixels, "state": self.state_observation(d)}, render_state
+        return {"pixels": pixels, "state": self.state_observation(ro)}, render_state
 
     def render_from_state(self, render_state: jax.Array) -> jax.Array:
         """uint8 (H, W, frame_stack) image from a compact render state (frame_stack, n_caps, 6)."""
@@ -381,21 +331,19 @@ class CatheterNavigation(Env):
         frames = jax.vmap(lambda s: self._renderer.draw(s, target_pos=target))(render_state)
         return jnp.moveaxis(frames, 0, -1)
 
-    def _metrics(self, d, *, nan_actions, diverged, reward_success) -> dict[str, jax.Array]:
-        head = d.site_xpos[self.scene.head_site]
-        dist = jnp.linalg.norm(head - self._target)
-        wall_force, max_force, n_contacts, overflow = self._contact_forces(d)
+    def _metrics(self, ro: Readout, *, nan_actions, diverged, reward_success) -> dict[str, jax.Array]:
+        dist = jnp.linalg.norm(ro.head - self._target)
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         bad = ~jnp.isfinite(dist)
         return {
             "distance": f32(jnp.where(bad, 0.0, dist)),
             "success": f32((dist <= self.config.delta) & ~bad),
-            "wall_force": f32(jnp.nan_to_num(wall_force)),
-            "max_contact_force": f32(jnp.nan_to_num(max_force)),
-            "force_proxy": f32(jnp.nan_to_num(jnp.linalg.norm(d.qfrc_constraint[:3]))),
-            "num_contacts": f32(n_contacts),
-            "head_outside_lumen": f32(self.outside_lumen(head) & ~bad),
-            "contact_overflow": f32(overflow),
+            "wall_force": f32(jnp.nan_to_num(ro.wall_force)),
+            "max_contact_force": f32(jnp.nan_to_num(ro.max_contact_force)),
+            "force_proxy": f32(jnp.nan_to_num(ro.force_proxy)),
+            "num_contacts": f32(ro.num_contacts),
+            "head_outside_lumen": f32(self.outside_lumen(ro.head) & ~bad),
+            "contact_overflow": f32(ro.overflow),
             "nan_actions": nan_actions,
             "diverged": diverged,
             "reward/success": 10.0 * reward_success,
@@ -417,45 +365,15 @@ class CatheterNavigation(Env):
         dist = jnp.linalg.norm(point - (a + t[:, None] * ab), axis=1)
         return jnp.all(dist > self._lumen_radii)
 
-    def _is_wall(self, geom: jax.Array) -> jax.Array:
-        return (geom >= self._wall_lo) & (geom < self._wall_hi)
 
-    def _contact_forces(self, d):
-        """(sum of wall normal forces, max single wall contact force, active wall contacts, overflow flag)."""
-        impl = d._impl
-        if self.impl == "warp":
-            njmax = impl.efc__force.shape[0]
-            rows = jnp.arange(njmax)
-            cid = impl.efc__id
-            geom = impl.contact__geom[jnp.clip(cid, 0, impl.contact__geom.shape[0] - 1)]
-            is_contact = jnp.isin(impl.efc__type, jnp.array(_CONTACT_ROWS))
-            wall = (rows < impl.nefc) & is_contact & (self._is_wall(geom[:, 0]) | self._is_wall(geom[:, 1]))
-            force = jnp.where(wall, impl.efc__force, 0.0)
-            # rows of one contact are consecutive: group them by changes of the contact id
-            first = jnp.concatenate([jnp.ones(1, bool), cid[1:] != cid[:-1]]) & wall
-            group = jnp.cumsum(first) - 1
-            per_contact = jax.ops.segment_sum(force, jnp.where(wall, group, njmax), num_segments=njmax + 1)[
-                :-1
-            ]
-            # a full constraint table means rows were (or may have been) dropped
-            overflow = (impl.overflow != 0) | (impl.nefc >= njmax)
-            return force.sum(), per_contact.max(), first.sum(), overflow
-        con = impl.contact
-        rows_per = jnp.where(con.dim > 1, 2 * (con.dim - 1), 1)
-        active = con.dist < con.includemargin
-        wall = active & (self._is_wall(con.geom[:, 0]) | self._is_wall(con.geom[:, 1]))
-        efc_force = impl.efc_force
-        offs = jnp.arange(max(1, 2 * (self.scene.physics.condim - 1)))
-        idx = con.efc_address[:, None] + offs[None, :]
-        valid = (offs[None, :] < rows_per[:, None]) & (con.efc_address[:, None] >= 0)
-        per_contact = jnp.where(valid, efc_force[jnp.clip(idx, 0, efc_force.shape[0] - 1)], 0.0).sum(axis=1)
-        per_contact = jnp.where(wall, per_contact, 0.0)
-        max_force = per_contact.max() if per_contact.size else jnp.zeros(())
-        return per_contact.sum(), max_force, wall.sum(), jnp.zeros((), bool)
+_OBJECT_OVERRIDES = {"catheter_config": "catheter", "phantom_obj": "phantom", "physics_config": "physics"}
 
 
 def make(name: str = "navigate", **overrides: Any) -> CatheterNavigation:
-    """Build a registered env: ``make("navigate", phantom="arch1", target="bca", obs_type="pixels", ...)``."""
+    """Build a registered env: ``make("navigate", phantom="arch2", obs_type="state", num_envs=64, ...)``.
+
+    Keyword arguments are ``NavConfig`` fields, plus ``catheter_config`` / ``phantom_obj`` / ``physics_config``
+    (objects replacing the preset's catheter, the named phantom or the preset's physics)."""
     if name not in ENVS:
         raise ValueError(f"unknown env {name!r}; registered envs: {sorted(ENVS)}")
     return ENVS[name](**overrides)
@@ -463,16 +381,12 @@ def make(name: str = "navigate", **overrides: Any) -> CatheterNavigation:
 
 def _navigate(**overrides: Any) -> CatheterNavigation:
     env_fields = {f.name for f in dataclasses.fields(NavConfig)}
-    unknown = set(overrides) - env_fields - {"catheter_config", "phantom_obj", "physics_config"}
+    unknown = set(overrides) - env_fields - set(_OBJECT_OVERRIDES)
     if unknown:
         raise TypeError(f"unknown NavConfig fields {sorted(unknown)}; valid: {sorted(env_fields)}")
     cfg = NavConfig(**{k: v for k, v in overrides.items() if k in env_fields})
-    return CatheterNavigation(
-        cfg,
-        catheter=overrides.get("catheter_config"),
-        phantom=overrides.get("phantom_obj"),
-        physics=overrides.get("physics_config"),
-    )
+    objects = {v: overrides[k] for k, v in _OBJECT_OVERRIDES.items() if k in overrides}
+    return CatheterNavigation(cfg, **objects)
 
 
 ENVS = {"navigate": _navigate}

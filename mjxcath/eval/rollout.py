@@ -145,7 +145,7 @@ def rollout(
     """Run ``config.num_episodes`` seeded episodes (times ``config.repeats``) in one batch and record them.
 
     Args:
-      env: an mjxcath env (``reset``/``step`` contract; ``data.site_xpos`` and ``scene.head_site`` for the
+      env: an mjxcath env (``reset``/``step`` contract; ``info["head"]`` and ``scene`` for the
         head: envs without a scene record zeros).
       policy_apply: ``(params, obs (E, ...), key) -> actions (E, A)``; ``key`` is split off a stream seeded by
         ``fold_in(PRNGKey(config.seed), 1)`` each step (the resets use ``PRNGKey(config.seed)``).
@@ -165,7 +165,7 @@ def rollout(
             return jnp.zeros((e, 3), jnp.float32)
         if "final_head" in state.info:  # the pre-reset head of a terminal step
             return state.info["final_head"].astype(jnp.float32)
-        return state.data.site_xpos[:, head_site].astype(jnp.float32)
+        return state.info["head"].astype(jnp.float32)
 
     def body(carry: tuple[Any, jax.Array], _: None) -> tuple[tuple[Any, jax.Array], dict[str, Any]]:
         state, key = carry
@@ -223,9 +223,7 @@ def rollout(
     if config.record_qpos:
         qpos = np.concatenate([np.asarray(init.data.qpos)[:, None], cat(lambda p: p["qpos"])], axis=1)
         mocap = np.asarray(init.data.mocap_pos)
-    head0 = (
-        np.zeros((e, 3), np.float32) if head_site is None else np.asarray(init.data.site_xpos[:, head_site])
-    )
+    head0 = np.zeros((e, 3), np.float32) if head_site is None else np.asarray(init.info["head"])
     return Trajectory(
         reward=cat(lambda p: p["reward"]).astype(np.float64),
         done=cat(lambda p: p["done"]).astype(np.float64),

@@ -395,6 +395,11 @@ class TopViewRenderer:
         """
         pos = geom_xpos[self.geom_ids]
         axis = jnp.reshape(geom_xmat[self.geom_ids], (-1, 3, 3))[:, :, 2]
+        return self.capsule_state(pos, axis)
+
+    def capsule_state(self, pos: jax.Array, axis: jax.Array) -> jax.Array:
+        """``render_state`` from the catheter capsules alone: centres ``pos`` (n_caps, 3) and unit axes
+        ``axis`` (n_caps, 3) (the z column of each capsule's orientation), in ``geom_ids`` order."""
         off = self.half_length[:, None] * axis
         ends = jnp.concatenate([pos - off, pos + off], axis=-1) - jnp.tile(self.origin, 2)
         return ends.astype(jnp.float16)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-Impl = Literal["jax", "warp"]
-IMPLS: tuple[str, ...] = ("jax", "warp")
+Impl = Literal["c", "jax", "warp"]
+IMPLS: tuple[str, ...] = ("c", "jax", "warp")
 
 
 @dataclasses.dataclass(frozen=True)

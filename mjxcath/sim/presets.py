@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-from mjxcath.sim.catheter import CatheterConfig, cathsim
+from mjxcath.sim.catheter import CatheterConfig, cathsim, tiny
 from mjxcath.sim.physics import PHYSICS_PRESETS, PhysicsConfig
 
 TRAINING_DEFAULT = "nofluid_stiff"
@@ -139,6 +139,8 @@ SIM_PRESETS: dict[str, Callable[[], SimPreset]] = {
         coarsen_catheter(cathsim(), 26, 2),
         _physics(timestep=0.012, substeps=1, iterations=10, tolerance=1e-6),
     ),
+    # 8 links (6 body + 2 tip) of the CathSim wire's geometry, no fluid: for tests and smoke runs, not training
+    "tiny": lambda: (tiny(), _NOFLUID),
 }
 """Preset name -> factory of (catheter, physics). Every preset keeps the 12 ms control step."""
 

@@ -1,0 +1,190 @@
+"""Physics backends behind the navigation env: MJX (``impl="jax"`` / ``"warp"``) and MuJoCo C (``impl="c"``).
+
+The env never reads a backend's physics state directly; it asks its backend for a ``Readout`` (joint state,
+head position, catheter capsule poses, wall contacts, finiteness), so the same env code, auto-reset, metrics,
+renderer and learners run on all three. Every backend method is pure and jittable and works on ONE env;
+``jax.vmap`` batches it (MuJoCo C turns the vmapped call into one host callback for the whole batch).
+
+| method | what |
+|---|---|
+| ``reset(mocap_pos)`` | physics state of a fresh episode, kinematics computed (``mj_forward``) |
+| ``reset_unsettled(mocap_pos, readout)`` | the same without kinematics, for the auto-reset inside ``step``: ``readout`` is the env's (the initial readout translated by the insertion offset) |
+| ``step(data, ctrl)`` | ``substeps`` physics steps with the same control |
+| ``readout(data)`` | the ``Readout`` of a state |
+| ``where(mask, a, b)`` | ``a`` where ``mask`` else ``b`` (auto-reset) |
+
+Backends: ``MJXBackend`` here, ``mjxcath.sim.mujoco_c.CBackend``; ``make_backend(scene, impl, num_envs)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from mjxcath.sim import contacts
+from mjxcath.sim.physics import IMPLS, check_backend
+from mjxcath.sim.scene import Scene
+
+
+@struct.dataclass
+class Readout:
+    """What the env reads of one physics state (float32 unless noted).
+
+    Kinematic fields (``head``, ``cath_pos``, ``cath_axis``) are those MuJoCo computed at the start of the
+    state's last physics step (as ``mjx.Data.site_xpos`` after ``mjx.step``), the same for every backend.
+    """
+
+    qpos: jax.Array
+    """(nq,) joint positions."""
+    qvel: jax.Array
+    """(nv,) joint velocities."""
+    head: jax.Array
+    """(3,) position of the catheter head site."""
+    cath_pos: jax.Array
+    """(n_links, 3) centres of the catheter capsules."""
+    cath_axis: jax.Array
+    """(n_links, 3) unit axes of the catheter capsules."""
+    wall_force: jax.Array
+    """Sum of the normal forces of the catheter-wall contacts (N)."""
+    max_contact_force: jax.Array
+    """Largest single catheter-wall contact force (N)."""
+    num_contacts: jax.Array
+    """Active catheter-wall contacts."""
+    overflow: jax.Array
+    """1 if contact or constraint capacity overflowed (contacts were dropped)."""
+    force_proxy: jax.Array
+    """CathSim's force proxy: norm of the constraint force on the first three DOFs."""
+    finite: jax.Array
+    """bool: the state is finite (the simulation did not diverge)."""
+
+    def translated(self, offset: jax.Array) -> Readout:
+        """The readout of the same wire moved rigidly by ``offset`` (3,)."""
+        return self.replace(head=self.head + offset, cath_pos=self.cath_pos + offset)
+
+
+class MJXBackend:
+    """MJX physics (``impl="jax"`` or ``"warp"``); the physics state is an ``mjx.Data``."""
+
+    def __init__(self, scene: Scene, impl: str, num_envs: int = 1) -> None:
+        phys = scene.physics
+        check_backend(
+            phys, impl, has_mesh_walls=bool(scene.phantom.meshes), requires_impl=scene.phantom.requires_impl
+        )
+        self.scene, self.impl = scene, impl
+        m = scene.model
+        self.mjx_model = mjx.put_model(m, impl=impl)
+        kwargs: dict[str, Any] = {}
+        if impl == "warp":
+            kwargs = dict(naconmax=phys.naconmax_per_env * num_envs, njmax=phys.njmax)
+        self._data0 = mjx.make_data(m, impl=impl, **kwargs)
+        contacts.check_mjx_fields(self._data0, impl)
+        self._walls = contacts.WallRange.of(scene.wall_geoms)
+        self._mount_body = m.body_mocapid.tolist().index(scene.mount_mocap)
+
+    def _model_for(self, d: mjx.Data) -> mjx.Model:
+        """The MJX model for this env's insertion point.
+
+        MuJoCo C and MJX-warp move the children of a mocap body with ``mocap_pos``; MJX ``impl="jax"`` only moves
+        the mocap body itself, so there the mount's ``body_pos`` model field is set per env (a batched model leaf
+        under vmap).
+        """
+        if self.impl != "jax":
+            return self.mjx_model
+        pos = d.mocap_pos[self.scene.mount_mocap].astype(self.mjx_model.body_pos.dtype)
+        return self.mjx_model.replace(body_pos=self.mjx_model.body_pos.at[self._mount_body].set(pos))
+
+    def reset_unsettled(self, mocap_pos: jax.Array, readout: Readout | None = None) -> mjx.Data:
+        """Initial state with the mount at ``mocap_pos`` (nmocap, 3), no kinematics (the next ``mjx.step``
+        computes them; ``readout`` is not needed)."""
+        del readout
+        return self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+
+    def reset(self, mocap_pos: jax.Array) -> mjx.Data:
+        """Initial state with kinematics."""
+        d = self.reset_unsettled(mocap_pos)
+        return mjx.forward(self._model_for(d), d)
+
+    def step(self, d: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        """``substeps`` physics steps with control ``ctrl``."""
+        d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
+        mx = self._model_for(d)
+        d, _ = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=self.scene.physics.substeps)
+        return d
+
+    def readout(self, d: mjx.Data) -> Readout:
+        """The env's view of ``d``."""
+        sc = self.scene
+        if self.impl == "warp":
+            wall = contacts.wall_contacts_warp(d, self._walls)
+        else:
+            wall = contacts.wall_contacts_jax(d, self._walls, sc.physics.condim)
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        g = sc.catheter_geoms
+        return Readout(
+            qpos=f32(d.qpos),
+            qvel=f32(d.qvel),
+            head=f32(d.site_xpos[sc.head_site]),
+            cath_pos=f32(d.geom_xpos[g]),
+            cath_axis=f32(jnp.reshape(d.geom_xmat[g], (-1, 3, 3))[:, :, 2]),
+            wall_force=f32(wall.force),
+            max_contact_force=f32(wall.max_force),
+            num_contacts=f32(wall.count),
+            overflow=f32(wall.overflow),
+            force_proxy=f32(jnp.linalg.norm(d.qfrc_constraint[:3])),
+            finite=jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)),
+        )
+
+    def initial_readout(self) -> Readout:
+        """Readout of the straight initial wire at the model's insertion point (computed once)."""
+        d = mujoco.MjData(self.scene.model)
+        mujoco.mj_forward(self.scene.model, d)
+        return readout_of_mjdata(self.scene, d)
+
+    @staticmethod
+    def where(mask: jax.Array, a: mjx.Data, b: mjx.Data) -> mjx.Data:
+        """``a`` where ``mask`` else ``b`` (MJX-warp data need ``Data.where``, not a tree map)."""
+        return b.where(mask, a)
+
+
+def readout_of_mjdata(scene: Scene, d: mujoco.MjData) -> Readout:
+    """A ``Readout`` (NumPy float32) of one MuJoCo C ``MjData``."""
+    walls = contacts.WallRange.of(scene.wall_geoms)
+    force, max_force, count = contacts.wall_contacts_c(d, walls)
+    g = scene.catheter_geoms
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    return Readout(
+        qpos=f32(d.qpos),
+        qvel=f32(d.qvel),
+        head=f32(d.site_xpos[scene.head_site]),
+        cath_pos=f32(d.geom_xpos[g]),
+        cath_axis=f32(d.geom_xmat[g].reshape(-1, 3, 3)[:, :, 2]),
+        wall_force=f32(force),
+        max_contact_force=f32(max_force),
+        num_contacts=f32(count),
+        overflow=f32(0.0),
+        force_proxy=f32(np.linalg.norm(d.qfrc_constraint[:3])),
+        finite=np.asarray(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))),
+    )
+
+
+def default_impl() -> str:
+    """``"warp"`` on a GPU, MuJoCo C (``"c"``) elsewhere."""
+    return "warp" if jax.default_backend() == "gpu" else "c"
+
+
+def make_backend(scene: Scene, impl: str | None, num_envs: int = 1, num_threads: int | None = None):
+    """The physics backend for ``impl`` (None: ``default_impl()``)."""
+    impl = default_impl() if impl is None else impl
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS} (or None to choose), got {impl!r}")
+    if impl == "c":
+        from mjxcath.sim.mujoco_c import CBackend
+
+        return CBackend(scene, num_threads=num_threads)
+    return MJXBackend(scene, impl, num_envs)
