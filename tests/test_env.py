@@ -117,7 +117,8 @@ def test_diverged_env_is_reset_without_touching_others(env, fns):
     out = step(poisoned, a)
     np.testing.assert_array_equal(np.asarray(out.metrics["diverged"]), [0, 1, 0])
     np.testing.assert_array_equal(np.asarray(out.done), [0, 1, 0])
-    assert float(out.info["terminated"][1]) == 1 and float(out.info["truncation"][1]) == 0
+    # a diverged simulation ends its episode as a time-out (divergence="truncate", the default)
+    assert float(out.info["terminated"][1]) == 0 and float(out.info["truncation"][1]) == 1
     for leaf in jax.tree.leaves((out.data.qpos, out.data.qvel, out.obs, out.reward, out.info["final_obs"])):
         assert np.all(np.isfinite(np.asarray(leaf)))
     np.testing.assert_allclose(np.asarray(out.data.qpos[1]), 0.0, atol=1e-7)  # reset
@@ -170,7 +171,7 @@ def test_autoreset_candidate_matches_full_reset(env):
     key = jax.random.PRNGKey(11)
     full = jax.jit(env.reset)(key)
     data, ro = jax.jit(env._autoreset_candidate)(key)
-    obs, _ = env._observe(ro, None)
+    obs, _ = env._observe(ro, None, jnp.zeros(2, jnp.float32))
     np.testing.assert_allclose(np.asarray(obs), np.asarray(full.obs), atol=1e-6)
     np.testing.assert_array_equal(np.asarray(data.mocap_pos), np.asarray(full.data.mocap_pos))
     np.testing.assert_array_equal(np.asarray(data.qpos), np.asarray(full.data.qpos))

@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from mjxcath.envs.base import Env, State
+from mjxcath.envs.geodesic import GeodesicPath
 from mjxcath.sim.backends import Readout, make_backend
 from mjxcath.sim.catheter import CatheterConfig
 from mjxcath.sim.phantoms import Phantom, get_phantom
@@ -81,6 +82,29 @@ class NavConfig:
     """Number of most recent frames stacked in pixel observations."""
     draw_target: bool = False
     """Draw the target marker into pixel observations."""
+    min_wire_px: float = 0.0
+    """Draw the wire at least this many pixels wide (0: its physical width, ~0.7 px at 128x128 on the arches)."""
+    proprio: bool = False
+    """Add proprioception to pixel observations (``obs["proprio"]``: slider position, cos/sin of the rotation,
+    the last action): what the surgeon's hands know."""
+    initial_rotation: float = 0.0
+    """Half-range (rad) of the uniform random rotation of the wire at reset: the plane the pre-curved tip
+    bends in (pi: any direction). 0: the tip always starts in the same plane (the paper's reset)."""
+    train_episode_steps: int | None = None
+    """Episode cap of a training env (``CatheterNavigation(..., training=True)``); None: ``max_episode_steps``.
+    Evaluation envs always use ``max_episode_steps``."""
+    stagger_starts: bool = False
+    """Training envs start their first episode at a random step counter in ``[0, cap)``, so episodes end (and
+    reset) all through training instead of all at once."""
+    divergence: Literal["truncate", "terminate"] = "truncate"
+    """How a diverged simulation ends its episode: as a time-out (the learner bootstraps from the last finite
+    observation) or as a termination (no bootstrap)."""
+    shaping: float = 0.0
+    """Coefficient k (1/m) of potential-based shaping added to the TRAINING reward: ``k (gamma phi(s') -
+    phi(s))`` with ``phi = -`` the geodesic distance of the head to the target along the target's centerline. 0:
+    the paper's reward, eq. (1). Eq. (1) is always reported as ``metrics["reward/eq1"]``."""
+    shaping_gamma: float = 0.99
+    """The gamma of the shaping term (the learner's discount keeps it policy-invariant)."""
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -104,6 +128,18 @@ class NavConfig:
             self.num_threads is None or self.num_threads >= 1,
             f"num_threads must be >= 1, got {self.num_threads}",
         )
+        need(self.min_wire_px >= 0, f"min_wire_px must be >= 0, got {self.min_wire_px}")
+        need(self.initial_rotation >= 0, f"initial_rotation must be >= 0 (rad), got {self.initial_rotation}")
+        need(
+            self.train_episode_steps is None or self.train_episode_steps >= 1,
+            f"train_episode_steps must be >= 1 or None, got {self.train_episode_steps}",
+        )
+        need(
+            self.divergence in ("truncate", "terminate"),
+            f"divergence must be 'truncate' or 'terminate', got {self.divergence!r}",
+        )
+        need(self.shaping >= 0, f"shaping must be >= 0 (1/m), got {self.shaping}")
+        need(0 < self.shaping_gamma <= 1, f"shaping_gamma must be in (0, 1], got {self.shaping_gamma}")
 
 
 class CatheterNavigation(Env):
@@ -116,9 +152,17 @@ class CatheterNavigation(Env):
         catheter: CatheterConfig | None = None,
         phantom: Phantom | None = None,
         physics: PhysicsConfig | None = None,
+        training: bool = False,
     ) -> None:
-        """Build the scene and the physics backend; ``catheter``/``phantom``/``physics`` override the presets."""
+        """Build the scene and the physics backend; ``catheter``/``phantom``/``physics`` override the presets.
+        ``training``: a training env (episode cap ``train_episode_steps``, staggered starts if configured)."""
         self.config = config
+        self.training = training
+        self.episode_steps = (
+            config.train_episode_steps
+            if training and config.train_episode_steps
+            else config.max_episode_steps
+        )
         sim_cath, sim_phys = get_sim_preset(config.sim)
         cath = catheter if catheter is not None else sim_cath
         phan = phantom if phantom is not None else get_phantom(config.phantom)
@@ -148,6 +192,14 @@ class CatheterNavigation(Env):
             rads.append(0.5 * (cl[:-1, 3] + cl[1:, 3]))
         self._lumen_segments = jnp.asarray(np.concatenate(segs), jnp.float32) if segs else None
         self._lumen_radii = jnp.asarray(np.concatenate(rads), jnp.float32) if rads else None
+        # the target's centerline, for the geodesic distance of the shaping potential
+        path = phan.centerlines.get(self.target_name)
+        self._path = None if path is None else GeodesicPath(np.asarray(path)[:, :3], np.asarray(self._target))
+        if config.shaping > 0 and self._path is None:
+            raise ValueError(
+                f"NavConfig.shaping needs a centerline to the target {self.target_name!r}; phantom {phan.name!r} "
+                f"has centerlines for {sorted(phan.centerlines)}"
+            )
         self._renderer = None
         if config.obs_type in ("pixels", "both"):
             from mjxcath.render import TopViewRenderer
@@ -158,6 +210,7 @@ class CatheterNavigation(Env):
                 width=config.image_size,
                 height=config.image_size,
                 catheter_geoms=self.scene.catheter_geoms,
+                min_radius_px=0.5 * config.min_wire_px,
             )
 
     # ------------------------------------------------------------------ contract
@@ -176,15 +229,24 @@ class CatheterNavigation(Env):
         """Length of the state observation vector."""
         return self.mj_model.nq + self.mj_model.nv + 6
 
+    PROPRIO_SIZE = 5
+    """Proprioception: slider position, cos and sin of the rotation, last action (2)."""
+
     @property
     def observation_shape(self) -> Any:
         """Shape of one observation."""
         img = (self.config.image_size, self.config.image_size, self.config.frame_stack)
-        return {
+        shape = {
             "state": (self.state_obs_size,),
             "pixels": img,
             "both": {"pixels": img, "state": (self.state_obs_size,)},
         }[self.config.obs_type]
+        if self.config.proprio and self.config.obs_type != "state":
+            shape = {
+                **(shape if isinstance(shape, dict) else {"pixels": shape}),
+                "proprio": (self.PROPRIO_SIZE,),
+            }
+        return shape
 
     @property
     def target_pos(self) -> jax.Array:
@@ -193,16 +255,20 @@ class CatheterNavigation(Env):
 
     def reset(self, rng: jax.Array) -> State:
         """Straight catheter, slider at 0, insertion point displaced uniformly in a ball (deterministic per key)."""
-        rng, k_dir, k_rad = jax.random.split(rng, 3)
-        d = self.physics.reset(self._mocap_pos(k_dir, k_rad))
+        rng, k_reset, k_stagger = jax.random.split(rng, 3)
+        mocap, qpos = self._initial_configuration(k_reset)
+        d = self.physics.reset(mocap, qpos)
         ro = self.physics.readout(d)
         zero = jnp.zeros((), jnp.float32)
         metrics = self._metrics(ro, nan_actions=zero, diverged=zero, reward_success=zero)
-        metrics["reward/distance"] = zero
-        obs, render_state = self._observe(ro, None)
+        metrics.update({"reward/distance": zero, "reward/eq1": zero, "reward/shaping": zero})
+        obs, render_state = self._observe(ro, None, jnp.zeros(self.action_size, jnp.float32))
+        steps = jnp.zeros((), jnp.int32)
+        if self.training and self.config.stagger_starts:
+            steps = jax.random.randint(k_stagger, (), 0, self.episode_steps)
         info = {
             "rng": rng,
-            "steps": jnp.zeros((), jnp.int32),
+            "steps": steps,
             "truncation": zero,
             "terminated": zero,
             "final_obs": obs,
@@ -223,30 +289,37 @@ class CatheterNavigation(Env):
         ro = self.physics.readout(d)
 
         diverged = ~ro.finite
-        head = ro.head
+        # head after this step, before any auto-reset (the last finite one if the step diverged)
+        head = jnp.where(diverged, state.info["head"], ro.head)
         dist = jnp.linalg.norm(head - self._target)
         success = (dist <= self.config.delta) & ~diverged
-        prev_dist = state.metrics["distance"]
-        reward = jnp.where(success, 10.0, -jnp.where(diverged, prev_dist, dist)).astype(jnp.float32)
+        eq1 = jnp.where(success, 10.0, -dist).astype(jnp.float32)  # the paper's reward, eq. (1)
+        shaping = jnp.zeros((), jnp.float32)
+        if self.config.shaping > 0:
+            phi_prev = -self._path.distance(state.info["head"])
+            phi = jnp.where(success, 0.0, -self._path.distance(head))  # a terminal state's potential is 0
+            shaping = (self.config.shaping * (self.config.shaping_gamma * phi - phi_prev)).astype(jnp.float32)
+        reward = eq1 + shaping
         steps = state.info["steps"] + 1
-        terminated = success | diverged
-        truncated = (steps >= self.config.max_episode_steps) & ~terminated
+        diverge_ends = diverged if self.config.divergence == "terminate" else jnp.zeros((), bool)
+        terminated = success | diverge_ends
+        truncated = ((steps >= self.episode_steps) | diverged) & ~terminated
         done = terminated | truncated
 
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         metrics = self._metrics(
             ro, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
         )
-        metrics["reward/distance"] = jnp.where(success, 0.0, reward).astype(jnp.float32)
-        obs, render_state = self._observe(ro, state.info.get("render_state"))
+        metrics["reward/distance"] = jnp.where(success, 0.0, eq1).astype(jnp.float32)
+        metrics["reward/eq1"] = eq1
+        metrics["reward/shaping"] = shaping
+        obs, render_state = self._observe(ro, state.info.get("render_state"), action)
         # a diverged state must not leak into observations: keep the last finite ones
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
-        # head after this step, before any auto-reset (the last finite one if the step diverged)
-        final_head = jnp.where(diverged, state.info["final_head"], head)
 
         rng, k_reset = jax.random.split(state.info["rng"])
         reset_data, reset_ro = self._autoreset_candidate(k_reset)
-        reset_obs, reset_render_state = self._observe(reset_ro, None)
+        reset_obs, reset_render_state = self._observe(reset_ro, None, jnp.zeros_like(action))
         data = self.physics.where(done, reset_data, d)
         next_obs = jax.tree.map(lambda r, o: jnp.where(done, r, o), reset_obs, obs)
         info = {
@@ -255,8 +328,8 @@ class CatheterNavigation(Env):
             "truncation": f32(truncated),
             "terminated": f32(terminated),
             "final_obs": obs,
-            "final_head": final_head,
-            "head": jnp.where(done, reset_ro.head, final_head),
+            "final_head": head,
+            "head": jnp.where(done, reset_ro.head, head),
         }
         if render_state is not None:
             render_state = jnp.where(diverged, state.info["render_state"], render_state)
@@ -285,30 +358,47 @@ class CatheterNavigation(Env):
         direction = direction / jnp.maximum(jnp.linalg.norm(direction), 1e-12)
         return self.config.insertion_noise * jax.random.uniform(k_rad) ** (1.0 / 3.0) * direction
 
-    def _mocap_pos(self, k_dir: jax.Array, k_rad: jax.Array) -> jax.Array:
-        """Mocap positions (nmocap, 3) with the catheter mount displaced by the insertion offset."""
-        offset = self._insertion_offset(k_dir, k_rad)
-        return self._mocap0.at[self.scene.mount_mocap].add(offset)
+    def _initial_configuration(self, key: jax.Array) -> tuple[jax.Array, jax.Array | None]:
+        """Mocap positions (nmocap, 3) with the mount displaced by the insertion offset, and qpos with the wire
+        turned by the initial rotation (None: no rotation, the model's qpos0)."""
+        k_dir, k_rad, k_rot = jax.random.split(key, 3)
+        mocap = self._mocap0.at[self.scene.mount_mocap].add(self._insertion_offset(k_dir, k_rad))
+        r = self.config.initial_rotation
+        if r <= 0:
+            return mocap, None
+        rotation = jax.random.uniform(k_rot, (), jnp.float32, -r, r)
+        return mocap, self._initial.qpos.at[self.scene.rotator_qpos].set(rotation)
 
     def _autoreset_candidate(self, key: jax.Array) -> tuple[Any, Readout]:
         """(physics state, readout) of a new episode for auto-reset, without a per-env ``mj_forward``.
 
-        A reset catheter is the straight initial wire translated rigidly by the insertion offset, so its readout
-        is the initial readout (computed once) plus the offset. The physics state carries no kinematics: the
-        next step recomputes them. Same keys as ``reset(key)``, and the same observation up to float rounding
-        (tested).
+        A reset catheter is the straight initial wire translated rigidly by the insertion offset and turned about
+        its own axis by the initial rotation (which moves no capsule centre or axis of a straight wire), so its
+        readout is the initial readout (computed once) plus the offset, with the turned qpos. The physics state
+        carries no kinematics: the next step recomputes them. Same keys as ``reset(key)``, and the same
+        observation up to float rounding (tested).
         """
-        _, k_dir, k_rad = jax.random.split(key, 3)
-        offset = self._insertion_offset(k_dir, k_rad)
-        mocap = self._mocap0.at[self.scene.mount_mocap].add(offset)
+        _, k_reset, _ = jax.random.split(key, 3)
+        mocap, qpos = self._initial_configuration(k_reset)
+        offset = mocap[self.scene.mount_mocap] - self._mocap0[self.scene.mount_mocap]
         ro = self._initial.translated(offset)
-        return self.physics.reset_unsettled(mocap, ro), ro
+        if qpos is not None:
+            ro = ro.replace(qpos=qpos)
+        return self.physics.reset_unsettled(mocap, ro, qpos), ro
 
     def state_observation(self, ro: Readout) -> jax.Array:
         """State vector: qpos, qvel, head position, target position (float32)."""
         return jnp.concatenate([ro.qpos, ro.qvel, ro.head, self._target]).astype(jnp.float32)
 
-    def _observe(self, ro: Readout, prev_render_state):
+    def proprioception(self, ro: Readout, last_action: jax.Array) -> jax.Array:
+        """Slider position (m), cos and sin of the rotation, last action (2): (5,) float32."""
+        sc = self.scene
+        rot = ro.qpos[sc.rotator_qpos]
+        return jnp.stack(
+            [ro.qpos[sc.slider_qpos], jnp.cos(rot), jnp.sin(rot), last_action[0], last_action[1]]
+        ).astype(jnp.float32)
+
+    def _observe(self, ro: Readout, prev_render_state, last_action: jax.Array):
         """Observation and (for pixels) the compact render state (frame_stack, n_caps, 6) float16."""
         if self._renderer is None:
             return self.state_observation(ro), None
@@ -318,10 +408,12 @@ class CatheterNavigation(Env):
             render_state = jnp.repeat(frame[None], k, axis=0)
         else:
             render_state = jnp.concatenate([prev_render_state[1:], frame[None]], axis=0)
-        pixels = self.render_from_state(render_state)
-        if self.config.obs_type == "pixels":
-            return pixels, render_state
-        return {"pixels": pixels, "state": self.state_observation(ro)}, render_state
+        obs: Any = {"pixels": self.render_from_state(render_state)}
+        if self.config.obs_type == "both":
+            obs["state"] = self.state_observation(ro)
+        if self.config.proprio:
+            obs["proprio"] = self.proprioception(ro, last_action)
+        return (obs["pixels"] if len(obs) == 1 else obs), render_state
 
     def render_from_state(self, render_state: jax.Array) -> jax.Array:
         """uint8 (H, W, frame_stack) image from a compact render state (frame_stack, n_caps, 6)."""
@@ -373,7 +465,8 @@ def make(name: str = "navigate", **overrides: Any) -> CatheterNavigation:
     """Build a registered env: ``make("navigate", phantom="arch2", obs_type="state", num_envs=64, ...)``.
 
     Keyword arguments are ``NavConfig`` fields, plus ``catheter_config`` / ``phantom_obj`` / ``physics_config``
-    (objects replacing the preset's catheter, the named phantom or the preset's physics)."""
+    (objects replacing the preset's catheter, the named phantom or the preset's physics) and ``training`` (a
+    training env: its own episode cap and staggered starts)."""
     if name not in ENVS:
         raise ValueError(f"unknown env {name!r}; registered envs: {sorted(ENVS)}")
     return ENVS[name](**overrides)
@@ -381,12 +474,13 @@ def make(name: str = "navigate", **overrides: Any) -> CatheterNavigation:
 
 def _navigate(**overrides: Any) -> CatheterNavigation:
     env_fields = {f.name for f in dataclasses.fields(NavConfig)}
-    unknown = set(overrides) - env_fields - set(_OBJECT_OVERRIDES)
+    unknown = set(overrides) - env_fields - set(_OBJECT_OVERRIDES) - {"training"}
     if unknown:
         raise TypeError(f"unknown NavConfig fields {sorted(unknown)}; valid: {sorted(env_fields)}")
+    training = bool(overrides.pop("training", False))
     cfg = NavConfig(**{k: v for k, v in overrides.items() if k in env_fields})
     objects = {v: overrides[k] for k, v in _OBJECT_OVERRIDES.items() if k in overrides}
-    return CatheterNavigation(cfg, **objects)
+    return CatheterNavigation(cfg, training=training, **objects)
 
 
 ENVS = {"navigate": _navigate}

@@ -7,8 +7,8 @@ renderer and learners run on all three. Every backend method is pure and jittabl
 
 | method | what |
 |---|---|
-| ``reset(mocap_pos)`` | physics state of a fresh episode, kinematics computed (``mj_forward``) |
-| ``reset_unsettled(mocap_pos, readout)`` | the same without kinematics, for the auto-reset inside ``step``: ``readout`` is the env's (the initial readout translated by the insertion offset) |
+| ``reset(mocap_pos, qpos)`` | physics state of a fresh episode (joints at ``qpos``, None: the model's ``qpos0``), kinematics computed (``mj_forward``) |
+| ``reset_unsettled(mocap_pos, readout, qpos)`` | the same without kinematics, for the auto-reset inside ``step``: ``readout`` is the env's (the initial readout translated by the insertion offset) |
 | ``step(data, ctrl)`` | ``substeps`` physics steps with the same control |
 | ``readout(data)`` | the ``Readout`` of a state |
 | ``where(mask, a, b)`` | ``a`` where ``mask`` else ``b`` (auto-reset) |
@@ -99,15 +99,18 @@ class MJXBackend:
         pos = d.mocap_pos[self.scene.mount_mocap].astype(self.mjx_model.body_pos.dtype)
         return self.mjx_model.replace(body_pos=self.mjx_model.body_pos.at[self._mount_body].set(pos))
 
-    def reset_unsettled(self, mocap_pos: jax.Array, readout: Readout | None = None) -> mjx.Data:
-        """Initial state with the mount at ``mocap_pos`` (nmocap, 3), no kinematics (the next ``mjx.step``
-        computes them; ``readout`` is not needed)."""
+    def reset_unsettled(
+        self, mocap_pos: jax.Array, readout: Readout | None = None, qpos: jax.Array | None = None
+    ) -> mjx.Data:
+        """Initial state with the mount at ``mocap_pos`` (nmocap, 3) and joints at ``qpos`` (None: ``qpos0``),
+        no kinematics (the next ``mjx.step`` computes them; ``readout`` is not needed)."""
         del readout
-        return self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+        d = self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+        return d if qpos is None else d.replace(qpos=qpos.astype(d.qpos.dtype))
 
-    def reset(self, mocap_pos: jax.Array) -> mjx.Data:
+    def reset(self, mocap_pos: jax.Array, qpos: jax.Array | None = None) -> mjx.Data:
         """Initial state with kinematics."""
-        d = self.reset_unsettled(mocap_pos)
+        d = self.reset_unsettled(mocap_pos, qpos=qpos)
         return mjx.forward(self._model_for(d), d)
 
     def step(self, d: mjx.Data, ctrl: jax.Array) -> mjx.Data:

@@ -59,6 +59,21 @@ class CData:
         return self.readout.qvel
 
 
+def f32_to_f64_bits(x: jax.Array) -> jax.Array:
+    """The float64 bits of float32 values, as uint32 pairs ``(..., 2)`` (little-endian: low word first), exact
+    for zero and normal numbers (subnormal float32 values become zero). Lets JAX write a float32 value into the
+    float64 state without x64 mode."""
+    u = jax.lax.bitcast_convert_type(x.astype(jnp.float32), jnp.uint32)
+    sign = u & jnp.uint32(0x80000000)
+    exp = (u >> 23) & jnp.uint32(0xFF)
+    mant = u & jnp.uint32(0x7FFFFF)
+    normal = (exp > 0) & (exp < 255)
+    hi = jnp.where(normal, sign | ((exp + jnp.uint32(896)) << 20) | (mant >> 3), sign)
+    hi = jnp.where(exp == 255, sign | jnp.uint32(0x7FF00000) | (mant >> 3), hi)  # inf / nan
+    lo = jnp.where(normal | (exp == 255), (mant & jnp.uint32(7)) << 29, jnp.uint32(0))
+    return jnp.stack([lo, hi], axis=-1)
+
+
 def default_num_threads() -> int:
     """All host cores this process may use."""
     try:
@@ -221,15 +236,24 @@ class CBackend:
         return jax.pure_callback(self._host, shapes, state, mocap, ctrl, vmap_method="expand_dims")
 
     # ------------------------------------------------------------------ backend contract
-    def reset_unsettled(self, mocap_pos: jax.Array, readout: Readout) -> CData:
-        """Initial state with the mount at ``mocap_pos`` without a host call; ``readout`` (the initial readout
-        translated by the insertion offset) stands in for the kinematics until the next step."""
-        return CData(state=self._state0, mocap_pos=mocap_pos.astype(jnp.float32), readout=readout)
+    def _initial_state(self, qpos: jax.Array | None) -> jax.Array:
+        """The initial state bits, with ``qpos`` (nq,) float32 written in (None: the model's qpos0)."""
+        if qpos is None:
+            return self._state0
+        nq = self.scene.model.nq
+        bits = f32_to_f64_bits(qpos).reshape(2 * nq)
+        return self._state0.at[2 : 2 + 2 * nq].set(bits)  # mjSTATE_FULLPHYSICS: time, then qpos
 
-    def reset(self, mocap_pos: jax.Array) -> CData:
+    def reset_unsettled(self, mocap_pos: jax.Array, readout: Readout, qpos: jax.Array | None = None) -> CData:
+        """Initial state with the mount at ``mocap_pos`` (and joints at ``qpos``) without a host call;
+        ``readout`` (the initial readout moved to that configuration) stands in until the next step."""
+        state = self._initial_state(qpos)
+        return CData(state=state, mocap_pos=mocap_pos.astype(jnp.float32), readout=readout)
+
+    def reset(self, mocap_pos: jax.Array, qpos: jax.Array | None = None) -> CData:
         """Initial state with kinematics (``mj_forward`` on the host)."""
         mocap_pos = mocap_pos.astype(jnp.float32)
-        state, ro = self._call(self._state0, mocap_pos, None)
+        state, ro = self._call(self._initial_state(qpos), mocap_pos, None)
         return CData(state=state, mocap_pos=mocap_pos, readout=ro)
 
     def step(self, d: CData, ctrl: jax.Array) -> CData:

@@ -1,0 +1,48 @@
+"""Geodesic distance to a target along a vessel centerline (the potential of the optional reward shaping).
+
+The straight-line distance of eq. (1) has basins: a neighbouring branch (arch1's LCCA) comes within a few cm of
+the BCA target, and around the arch the straight-line distance barely changes while the head travels far. The
+distance along the centerline that leads to the target has neither: for a head position ``p``, with ``q`` its
+nearest point on the centerline polyline and ``s(q)`` the arc length of ``q``,
+
+    geodesic(p) = |s(target) - s(q)| + |p - q|
+
+so moving along the path towards the target lowers it, and entering a wrong branch raises it (the lateral term
+grows while ``q`` stays at the branching point).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class GeodesicPath:
+    """A centerline polyline (P, 3) from the insertion point to (or past) a target."""
+
+    def __init__(self, points: np.ndarray, target: np.ndarray) -> None:
+        pts = np.asarray(points, np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+            raise ValueError(f"GeodesicPath needs (P >= 2, 3) points, got shape {pts.shape}")
+        seg = pts[1:] - pts[:-1]
+        length = np.linalg.norm(seg, axis=1)
+        keep = length > 1e-9  # drop repeated points
+        self._a = jnp.asarray(pts[:-1][keep], jnp.float32)
+        self._ab = jnp.asarray(seg[keep], jnp.float32)
+        self._len = jnp.asarray(length[keep], jnp.float32)
+        self._s0 = jnp.asarray(np.concatenate([[0.0], np.cumsum(length[keep])[:-1]]), jnp.float32)
+        self.length = float(length[keep].sum())
+        self.target_arc = float(self.project(jnp.asarray(target, jnp.float32))[0])
+
+    def project(self, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``(arc length of the nearest point, distance to it)`` of a point ``p`` (3,)."""
+        t = jnp.clip(jnp.sum((p - self._a) * self._ab, axis=1) / jnp.maximum(self._len**2, 1e-18), 0.0, 1.0)
+        d = jnp.linalg.norm(p - (self._a + t[:, None] * self._ab), axis=1)
+        i = jnp.argmin(d)
+        return self._s0[i] + t[i] * self._len[i], d[i]
+
+    def distance(self, p: jax.Array) -> jax.Array:
+        """Geodesic distance (m) of ``p`` (3,) to the target along the path."""
+        s, lateral = self.project(p)
+        return jnp.abs(self.target_arc - s) + lateral
