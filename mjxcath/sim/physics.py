@@ -7,6 +7,8 @@ from typing import Literal
 
 Impl = Literal["jax", "warp"]
 IMPLS: tuple[str, ...] = ("jax", "warp")
+MassMatrix = Literal["auto", "sparse", "dense_tile"]
+MASS_MATRIX_OPTIONS: tuple[str, ...] = ("auto", "sparse", "dense_tile")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +32,8 @@ class PhysicsConfig:
     cone: Literal["pyramidal", "elliptic"] = "pyramidal"
     """Friction cone (irrelevant for condim 1 but part of CathSim's options)."""
     jacobian: Literal["sparse", "dense", "auto"] = "sparse"
-    """Constraint Jacobian storage."""
+    """Constraint Jacobian storage. MuJoCo Warp (``impl="warp"``) refuses ``dense`` beyond 60 DOFs (the CathSim
+    wire has 168, ``links42`` 84) and takes ``auto`` as ``sparse`` beyond 32."""
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     """Gravity (m/s^2)."""
     fluid_density: float = 1055.0
@@ -57,12 +60,28 @@ class PhysicsConfig:
     njmax: int = 2000
     """Constraint rows per env for ``impl="warp"``. 600 overflowed while DDPG trained on arch1 (the wire
     pressed into the wall makes hundreds of contacts with the 4 mm margin); 2000 did not."""
+    mass_matrix: MassMatrix = "auto"
+    """How MuJoCo Warp (``impl="warp"``) factorises the mass matrix M, and with it ``M - dt D`` (implicitfast)
+    and ``M + dt D`` (Euler with implicit damping): ``auto``, MuJoCo Warp's own choice per kinematic tree
+    (scalar Cholesky up to 6 DOFs, a dense tile Cholesky in shared memory up to 64, a level-by-level sparse L'DL
+    in global memory beyond, so the 168-DOF CathSim wire is sparse); ``sparse``, the sparse L'DL for every tree;
+    ``dense_tile``, one dense tile Cholesky per tree whatever its size (168 DOFs need 222 KiB of shared memory
+    per thread block, which an H100/H200 has). Applied where the MJX model and data are made
+    (``mjxcath.sim.mass_matrix.put_model_warp`` / ``make_data_warp``; its docstring has the details)."""
+    tile_block_dim: int | None = None
+    """Threads per block of MuJoCo Warp's tile Cholesky kernels (``BlockDim.cholesky_factorize`` and
+    ``cholesky_factorize_solve``; ``impl="warp"`` only); None: MuJoCo Warp's default (32). A 168-DOF tile fills
+    an SM's shared memory, so only one block runs per SM: more threads per block is its only parallelism."""
 
     def __post_init__(self) -> None:
         if self.timestep <= 0 or self.substeps < 1:
             raise ValueError(
                 f"PhysicsConfig needs timestep > 0 and substeps >= 1, got {self.timestep}, {self.substeps}"
             )
+        if self.mass_matrix not in MASS_MATRIX_OPTIONS:
+            raise ValueError(f"mass_matrix must be one of {MASS_MATRIX_OPTIONS}, got {self.mass_matrix!r}")
+        if self.tile_block_dim is not None and self.tile_block_dim < 1:
+            raise ValueError(f"tile_block_dim must be None or >= 1, got {self.tile_block_dim}")
 
     @property
     def control_dt(self) -> float:
@@ -105,6 +124,12 @@ def check_backend(physics: PhysicsConfig, impl: str, *, has_mesh_walls: bool, re
             f"this phantom needs impl={requires_impl[0]!r} (its walls are mesh hulls); impl={impl!r} cannot run it"
         )
     if impl == "jax":
+        if physics.mass_matrix != "auto" or physics.tile_block_dim is not None:
+            raise UnsupportedOptionError(
+                f"mass_matrix={physics.mass_matrix!r} / tile_block_dim={physics.tile_block_dim} choose MuJoCo "
+                "Warp's factorisation of the mass matrix; impl='jax' has its own: use impl='warp', or "
+                "mass_matrix='auto' and tile_block_dim=None"
+            )
         if physics.fluid:
             raise UnsupportedOptionError(
                 f"fluid forces (fluid_density={physics.fluid_density}, fluid_viscosity={physics.fluid_viscosity}) "
