@@ -1,0 +1,61 @@
+"""Provenance of a measurement: the commit, library versions, GPU and command line a figure came from."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+import sys
+from importlib import metadata
+
+
+def commit() -> str:
+    """``$MJXCATH_COMMIT`` when set (a source copy without ``.git`` on a GPU host), else the short commit of the
+    checkout holding this package (``+dirty`` with uncommitted changes to tracked files), else ``unknown``."""
+    if os.environ.get("MJXCATH_COMMIT"):
+        return os.environ["MJXCATH_COMMIT"]
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True, cwd=root
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=root
+        )
+        return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def versions(
+    packages: tuple[str, ...] = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "warp-lang"),
+) -> dict[str, str]:
+    """Installed version of each distribution (``missing`` when not installed)."""
+    out = {}
+    for name in packages:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
+def gpus() -> list[str]:
+    """``name, memory, driver`` of each NVIDIA GPU as ``nvidia-smi`` reports it; empty without one."""
+    try:
+        out = subprocess.run(
+            ["nvidia-smi", "--query-gpu=name,memory.total,driver_version", "--format=csv,noheader"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [line.strip() for line in out.stdout.splitlines() if line.strip()]
+
+
+def command_line(argv: list[str] | None = None) -> str:
+    """The command that ran, as a shell line (``python script args...``)."""
+    args = sys.argv if argv is None else argv
+    return "python " + " ".join(shlex.quote(a) for a in args)
