@@ -18,8 +18,6 @@ Backends: ``MJXBackend`` here, ``mjxcath.sim.mujoco_c.CBackend``; ``make_backend
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -27,7 +25,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from mjxcath.sim import contacts
+from mjxcath.sim import contacts, mass_matrix
 from mjxcath.sim.physics import IMPLS, check_backend
 from mjxcath.sim.scene import Scene
 
@@ -78,11 +76,13 @@ class MJXBackend:
         )
         self.scene, self.impl = scene, impl
         m = scene.model
-        self.mjx_model = mjx.put_model(m, impl=impl)
-        kwargs: dict[str, Any] = {}
-        if impl == "warp":
-            kwargs = dict(naconmax=phys.naconmax_per_env * num_envs, njmax=phys.njmax)
-        self._data0 = mjx.make_data(m, impl=impl, **kwargs)
+        if impl == "warp":  # with the mass-matrix factorisation that ``physics.mass_matrix`` chooses
+            self.mjx_model = mass_matrix.put_model_warp(m, phys)
+            self._data0 = mass_matrix.make_data_warp(m, phys, num_envs)
+            mass_matrix.check_layout(self.mjx_model, self._data0)
+        else:
+            self.mjx_model = mjx.put_model(m, impl=impl)
+            self._data0 = mjx.make_data(m, impl=impl)
         contacts.check_mjx_fields(self._data0, impl)
         self._walls = contacts.WallRange.of(scene.wall_geoms)
         self._mount_body = m.body_mocapid.tolist().index(scene.mount_mocap)
