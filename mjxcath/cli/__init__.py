@@ -1,0 +1,1 @@
+"""Command-line entry points: ``mjxcath-train``, ``mjxcath-eval``, ``mjxcath-export``, ``mjxcath-bench``."""
