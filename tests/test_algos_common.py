@@ -294,15 +294,19 @@ def test_numpy_policy_matches_jax(
 
 
 def test_numpy_policy_imports_only_numpy() -> None:
-    import ast
-    import inspect
+    """``mjxcath.numpy_policy`` (with the ``mjxcath`` modules it uses) loads no JAX, flax, MuJoCo or brax."""
+    import subprocess
+    import sys
 
-    import mjxcath.numpy_policy as m
-
-    tree = ast.parse(inspect.getsource(m))
-    mods = {n.names[0].name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)}
-    mods |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert mods <= {"numpy", "json", "typing", "__future__"}
+    code = (
+        "import sys, mjxcath.numpy_policy\n"
+        "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'jax', 'flax', 'mujoco', 'brax', 'optax'})\n"
+        "assert not heavy, heavy"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
 
 
 # ---- checkpoints and logging ----
@@ -391,27 +395,69 @@ def test_atomic_open_replaces_whole_or_not_at_all(tmp_path: os.PathLike) -> None
     assert os.listdir(str(tmp_path)) == ["f.json"]
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "ppo"])
-def test_learner_configs_share_train_config_fields_and_checks(algo: str) -> None:
-    """DDPG's and PPO's configs extend ``TrainConfig``: its fields, its checks (with a clear message), their own
-    defaults for shared fields, and a JSON round trip that keeps the subclass."""
-    import importlib
+def test_loop_config_checks_name_the_field_and_its_range() -> None:
+    """``LoopConfig`` refuses bad values with the field and the valid range in the message."""
+    from mjxcath.algos.config import LoopConfig
 
-    from mjxcath.algos.config import TrainConfig
-
-    cls = importlib.import_module(f"mjxcath.algos.{algo}").CONFIG_CLASS
-    assert issubclass(cls, TrainConfig)
-    shared = {f.name for f in dataclasses.fields(TrainConfig)}
-    assert shared <= {f.name for f in dataclasses.fields(cls)}
-    assert cls().num_envs == {"ddpg": 1024, "ppo": 256}[algo]  # the learner's own default of a shared field
     for bad, msg in (
-        ({"num_envs": 0}, "num_envs must be >= 1"),
-        ({"num_devices": -1}, "num_devices must be >= 0"),
-        ({"eval_episodes": -1}, "eval_episodes must be >= 0"),
+        ({"total_steps": -5}, r"LoopConfig.total_steps must be >= 1, got -5"),
+        ({"num_envs": 0}, r"LoopConfig.num_envs must be >= 1"),
+        ({"num_devices": -1}, r"LoopConfig.num_devices must be >= 0 \(0 = all local devices\)"),
+        ({"eval_episodes": -1}, r"LoopConfig.eval_episodes must be >= 0 \(0 = no evaluation\)"),
+        ({"log_every": -1}, r"LoopConfig.log_every must be >= 0 \(0 = only at the end\)"),
+        ({"eval_max_steps": 0}, r"LoopConfig.eval_max_steps must be >= 1"),
+        ({"checkpoints_to_keep": 0}, r"LoopConfig.checkpoints_to_keep must be >= 1"),
         ({"num_envs": 6, "num_devices": 4}, "divisible"),
     ):
         with pytest.raises(ValueError, match=msg):
-            cls(**bad)
-    cfg = cls(seed=3, num_envs=8, eval_every=7)
+            LoopConfig(**bad)
+    assert LoopConfig().num_envs == 1024
+    cfg = LoopConfig(seed=3, num_envs=8, eval_every=7)
+    assert config_from_dict(LoopConfig, config_to_dict(cfg)) == cfg
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "ppo"])
+def test_algorithm_configs_hold_only_hyper_parameters(algo: str) -> None:
+    """DDPG's and PPO's configs have none of the run fields (``LoopConfig``), check their own values with the field
+    named, and round-trip through JSON."""
+    import importlib
+
+    from mjxcath.algos.config import LoopConfig
+
+    cls = importlib.import_module(f"mjxcath.algos.{algo}").CONFIG_CLASS
+    run_fields = {f.name for f in dataclasses.fields(LoopConfig)}
+    assert not run_fields & {f.name for f in dataclasses.fields(cls)}
+    assert not {"num_timesteps", "num_eval_envs"} & {f.name for f in dataclasses.fields(cls)}
+    with pytest.raises(ValueError, match=f"{cls.__name__}.unroll_length must be >= 1, got 0"):
+        cls(unroll_length=0)
+    cfg = cls(unroll_length=2)
     back = config_from_dict(cls, config_to_dict(cfg))
     assert type(back) is cls and back == cfg
+    cfg.check_loop(LoopConfig(num_envs=8))
+
+
+def test_ppo_minibatches_must_split_the_iteration() -> None:
+    from mjxcath.algos.config import LoopConfig
+    from mjxcath.algos.ppo import PPOConfig
+
+    with pytest.raises(
+        ValueError, match="num_envs \\* unroll_length = 6 \\* 32 is not divisible by num_minibatches = 5"
+    ):
+        PPOConfig(num_minibatches=5).check_loop(LoopConfig(num_envs=6))
+
+
+def test_legacy_config_json_splits_into_algorithm_and_loop(tmp_path: os.PathLike) -> None:
+    """A run written before the split (one ``config`` entry with the run fields in it, stale fallbacks included)
+    loads as an algorithm config and a loop config."""
+    import json
+
+    from mjxcath.algos.checkpoint import load_loop_config
+    from mjxcath.algos.ddpg import DDPGConfig
+
+    legacy = {**config_to_dict(DDPGConfig(gamma=0.5)), "seed": 2, "num_envs": 16, "total_steps": 99}
+    legacy["num_timesteps"] = 99
+    with open(os.path.join(str(tmp_path), "config.json"), "w") as f:
+        json.dump({"algo": "ddpg", "config": legacy}, f)
+    assert load_config(str(tmp_path), DDPGConfig) == ("ddpg", DDPGConfig(gamma=0.5))
+    loop = load_loop_config(str(tmp_path))
+    assert (loop.seed, loop.num_envs, loop.total_steps) == (2, 16, 99)

@@ -1,11 +1,9 @@
 """DDPG tests: losses against hand-computed numbers, truncation/termination bootstrapping, learning on probe
-envs, determinism, compact-pixel training, SIGKILL + resume, and the CLI scripts."""
+envs, determinism, compact-pixel training, SIGKILL + resume (the command line: tests/test_cli.py)."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import importlib.util
 import json
 import os
 import signal
@@ -18,18 +16,31 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxcath.algos import acting, replay
+from mjxcath.algos import acting, loop, replay
 from mjxcath.algos.checkpoint import latest_checkpoint, restore_checkpoint
+from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg import DDPGConfig, Learner, compute_actor_loss, compute_critic_loss, polyak, train
 from mjxcath.algos.networks import NetworkConfig
 from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, PointMassEnv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = NetworkConfig(hidden=(16, 16))
+LOOP_FIELDS = {f.name for f in dataclasses.fields(LoopConfig)}
 
 
-def _tiny(**kw: object) -> DDPGConfig:
-    """A config that trains in a few seconds on CPU (4 envs x 2 steps per iteration)."""
+def _configs(**kw: object) -> tuple[DDPGConfig, LoopConfig]:
+    """``(DDPGConfig, LoopConfig)`` from one set of keywords (each goes to the config that has the field)."""
+    algo = {k: v for k, v in kw.items() if k not in LOOP_FIELDS}
+    run = {k: v for k, v in kw.items() if k in LOOP_FIELDS}
+    return DDPGConfig(**algo), LoopConfig(**run)  # type: ignore[arg-type]
+
+
+def _iterations(cfg: DDPGConfig, run: LoopConfig) -> int:
+    return loop.num_iterations(run.total_steps, run.num_envs * cfg.unroll_length)
+
+
+def _tiny(**kw: object) -> tuple[DDPGConfig, LoopConfig]:
+    """Configs that train in a few seconds on CPU (4 envs x 2 steps per iteration)."""
     base = dict(
         num_envs=4,
         unroll_length=2,
@@ -48,7 +59,7 @@ def _tiny(**kw: object) -> DDPGConfig:
         critic_network=SMALL,
     )
     base.update(kw)
-    return DDPGConfig(**base)  # type: ignore[arg-type]
+    return _configs(**base)
 
 
 # ---- losses ----
@@ -156,7 +167,7 @@ def test_ddpg_solves_bandit() -> None:
     env = BanditEnv()
     net = NetworkConfig(hidden=(64, 64))
     e, iters = 16, 600
-    cfg = DDPGConfig(
+    cfg, run = _configs(
         num_envs=e,
         updates_per_iteration=1,
         total_steps=e * iters,
@@ -177,10 +188,11 @@ def test_ddpg_solves_bandit() -> None:
         actor_network=net,
         critic_network=net,
     )
-    params, metrics = train(env, cfg)
-    learner = Learner.create(env, cfg)
+    params, metrics = train(env, cfg, run)
+    learner = Learner.create(env, cfg, run.num_envs)
+    policy = loop.make_policy_apply(learner.policy_network, learner.policy_output_size, env.action_size)
     grid = jnp.stack(jnp.meshgrid(jnp.linspace(-1, 1, 9), jnp.linspace(-1, 1, 9)), -1).reshape(-1, 2)
-    err = jnp.linalg.norm(learner.policy_apply(params, grid) - env.optimal_action(grid), axis=-1)
+    err = jnp.linalg.norm(policy(params, grid) - env.optimal_action(grid), axis=-1)
     assert float(err.mean()) < 0.15, float(err.mean())
     assert metrics["eval/distance"] < 0.15 and metrics["eval/episode_reward"] > -0.03
 
@@ -191,7 +203,7 @@ def test_ddpg_solves_pointmass() -> None:
     env = PointMassEnv()
     net = NetworkConfig(hidden=(64, 64))
     e, iters = 16, 1500
-    cfg = DDPGConfig(
+    cfg, run = _configs(
         num_envs=e,
         updates_per_iteration=1,
         total_steps=e * iters,
@@ -213,17 +225,17 @@ def test_ddpg_solves_pointmass() -> None:
         actor_network=net,
         critic_network=net,
     )
-    _, metrics = train(env, cfg)
+    _, metrics = train(env, cfg, run)
     assert metrics["eval/success_rate"] >= 0.9, metrics
 
 
 def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
     """Same seed -> bit-identical training; different seed -> different. (Full ``train()`` runs in separate
     processes are compared in the SIGKILL test.)"""
-    cfg = _tiny(noise_type="ou", noise_std=0.5, noise_std_max=1.0, n_step=3, shared_encoder=True)
-    learner = Learner.create(PointMassEnv(episode_length=10), cfg)
+    cfg, run = _tiny(noise_type="ou", noise_std=0.5, noise_std_max=1.0, n_step=3, shared_encoder=True)
+    learner = Learner.create(PointMassEnv(episode_length=10), cfg, run.num_envs)
     init, chunk = jax.jit(learner.init), jax.jit(learner.train_chunk)
-    runs = [chunk(init(jax.random.PRNGKey(seed)), jnp.int32(cfg.num_iterations)) for seed in (0, 0, 1)]
+    runs = [chunk(init(jax.random.PRNGKey(seed)), jnp.int32(_iterations(cfg, run))) for seed in (0, 0, 1)]
     (a, ma), (b, mb), (c, _) = runs
     jax.tree.map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), a, b)
     assert float(ma["train/critic_loss"]) == float(mb["train/critic_loss"]) and float(ma["train/updates"]) > 0
@@ -238,13 +250,13 @@ def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
 def test_preact_penalty_shrinks_the_actor_outputs() -> None:
     """``actor_preact_penalty`` reaches the actor's update: from one seed, a strong penalty leaves the pre-tanh
     outputs smaller than plain DDPG does, and the training metrics report them."""
-    cfg = _tiny(total_steps=400, actor_lr=1e-2)
+    cfg, run = _tiny(total_steps=400, actor_lr=1e-2)
     env = PointMassEnv(episode_length=10)
     out = {}
     for pen in (0.0, 10.0):
-        learner = Learner.create(env, dataclasses.replace(cfg, actor_preact_penalty=pen))
+        learner = Learner.create(env, dataclasses.replace(cfg, actor_preact_penalty=pen), run.num_envs)
         ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
-        ts, m = jax.jit(learner.train_chunk)(ts, jnp.int32(cfg.num_iterations))
+        ts, m = jax.jit(learner.train_chunk)(ts, jnp.int32(_iterations(cfg, run)))
         u = learner.nets.preact(ts.actor_params, ts.critic_params, ts.env_state.obs)
         out[pen] = (float(jnp.abs(u).mean()), float(m["train/preact_abs"]), float(m["train/saturated"]))
     assert out[10.0][0] < 0.5 * out[0.0][0], out
@@ -258,15 +270,15 @@ def test_compact_pixel_training() -> None:
     """DDPG iterations from images with render-state replay (CNN actor and critic, re-rendered batches)."""
     env = ImageProbeEnv(size=36, episode_length=8)
     cnn = NetworkConfig(cnn_channels=(4, 4, 4), cnn_dense=8, hidden=(8,))
-    cfg = _tiny(actor_network=cnn, critic_network=cnn, total_steps=24)
-    learner = Learner.create(env, cfg)
+    cfg, run = _tiny(actor_network=cnn, critic_network=cnn, total_steps=24)
+    learner = Learner.create(env, cfg, run.num_envs)
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     assert learner.codec.compact and ts.buffer.data.obs.dtype == jnp.float16
     assert (
         replay.nbytes_per_transition(ts.buffer) < 100
     )  # 2 x float16 (2,) obs instead of 2 x 1296-byte images
     before = ts.actor_params
-    ts, metrics = jax.jit(learner.train_chunk)(ts, jnp.int32(cfg.num_iterations))
+    ts, metrics = jax.jit(learner.train_chunk)(ts, jnp.int32(_iterations(cfg, run)))
     assert np.isfinite(float(metrics["train/critic_loss"])) and float(metrics["train/updates"]) > 0
     assert not np.array_equal(
         np.asarray(before["params"]["encoder"]["cnn_obs"]["conv_0"]["kernel"]),
@@ -280,15 +292,19 @@ _CHILD = r"""
 import json, sys, time
 from mjxcath.algos.ddpg import DDPGConfig, train
 from mjxcath.algos.checkpoint import config_from_dict
+from mjxcath.algos.config import LoopConfig
 from mjxcath.envs.probes import PointMassEnv
 run_dir, resume, pause = sys.argv[1], sys.argv[2] == "1", float(sys.argv[3])
 cfg = config_from_dict(DDPGConfig, json.loads(sys.argv[4]))
-train(PointMassEnv(episode_length=10), cfg, run_dir=run_dir, resume=resume,
+run = config_from_dict(LoopConfig, json.loads(sys.argv[5]))
+train(PointMassEnv(episode_length=10), cfg, run, run_dir=run_dir, resume=resume,
       progress_fn=lambda step, metrics: time.sleep(pause))
 """
 
 
-def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig, cache: str) -> subprocess.Popen:
+def _child(
+    run_dir: str, resume: bool, pause: float, cfgs: tuple[DDPGConfig, LoopConfig], cache: str
+) -> subprocess.Popen:
     args = [
         sys.executable,
         "-c",
@@ -296,7 +312,7 @@ def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig, cache: str
         run_dir,
         "1" if resume else "0",
         str(pause),
-        json.dumps(dataclasses.asdict(cfg)),
+        *(json.dumps(dataclasses.asdict(c)) for c in cfgs),
     ]
     env = {
         **os.environ,
@@ -310,10 +326,14 @@ def _child(run_dir: str, resume: bool, pause: float, cfg: DDPGConfig, cache: str
 
 
 def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None:
-    cfg = _tiny(noise_type="ou", n_step=2, checkpoint_every=32)  # checkpoints after iterations 4, 8, 12
+    cfgs = cfg, run = _tiny(
+        noise_type="ou", n_step=2, checkpoint_every=32
+    )  # checkpoints after iterations 4, 8, 12
     killed, straight = os.path.join(str(tmp_path), "killed"), os.path.join(str(tmp_path), "straight")
     cache = os.path.join(str(tmp_path), "xla_cache")
-    victim = _child(killed, False, 0.5, cfg, cache)  # sleeps 0.5 s per log (= per iteration): time to kill it
+    victim = _child(
+        killed, False, 0.5, cfgs, cache
+    )  # sleeps 0.5 s per log (= per iteration): time to kill it
     deadline = time.time() + 240
     while latest_checkpoint(killed) is None:
         assert victim.poll() is None, victim.communicate()[0].decode()[-3000:]
@@ -323,17 +343,17 @@ def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None
     victim.send_signal(signal.SIGKILL)
     victim.wait()
     first = latest_checkpoint(killed)
-    assert first is not None and first < cfg.num_iterations * cfg.steps_per_iteration
-    resumed, ref = _child(killed, True, 0.0, cfg, cache), _child(straight, False, 0.0, cfg, cache)
+    final = _iterations(cfg, run) * run.num_envs * cfg.unroll_length
+    assert first is not None and first < final
+    resumed, ref = _child(killed, True, 0.0, cfgs, cache), _child(straight, False, 0.0, cfgs, cache)
     for proc in (ref, resumed):
         out = proc.communicate(timeout=240)[0].decode()
         assert proc.returncode == 0, out[-3000:]
-    final = cfg.num_iterations * cfg.steps_per_iteration
     assert latest_checkpoint(killed) == latest_checkpoint(straight) == final
     env = PointMassEnv(episode_length=10)
-    abstract = jax.eval_shape(Learner.create(env, cfg).init, jax.random.PRNGKey(cfg.seed))
+    abstract = jax.eval_shape(Learner.create(env, cfg, run.num_envs).init, jax.random.PRNGKey(run.seed))
     a, b = restore_checkpoint(killed, abstract), restore_checkpoint(straight, abstract)
-    assert int(a.iteration) == int(b.iteration) == cfg.num_iterations
+    assert int(a.iteration) == int(b.iteration) == _iterations(cfg, run)
     for field in (
         "actor_params",
         "critic_params",
@@ -348,97 +368,25 @@ def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None
             getattr(b, field),
         )
     with open(os.path.join(killed, "config.json")) as f:
-        assert json.load(f)["config"]["n_step"] == 2
+        saved = json.load(f)
+    assert saved["config"]["n_step"] == 2 and saved["loop"]["checkpoint_every"] == 32
 
 
-# ---- scripts ----
-
-
-def _load_script(name: str) -> object:
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "scripts", f"{name}.py"))
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, os.path.join(ROOT, "scripts"))
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_train_and_export_scripts(tmp_path: os.PathLike) -> None:
-    train_mjx, export = _load_script("train_mjx"), _load_script("export_policy")
-    runs = str(tmp_path)
-    argv = ["--env", "bandit", "--runs-dir", runs, "--name", "b", "--total-steps", "64", "--no-progress-bar"]
-    argv += [
-        "--updates-per-iteration",
-        "1",
-        "--log-every",
-        "16",
-        "--checkpoint-every",
-        "32",
-        "--warmup-steps",
-        "16",
-        "--learning-starts",
-        "16",
-    ]
-    argv += [
-        "--batch-size",
-        "16",
-        "--replay-size",
-        "256",
-        "--gamma",
-        "0",
-        "--eval-max-steps",
-        "1",
-        "--actor-network.hidden",
-        "8",
-        "8",
-        "--actor-preact-penalty",
-        "0.01",
-    ]
-    assert train_mjx.main(argv) == 0
-    run = os.path.join(runs, "b")
-    saved = json.load(open(os.path.join(run, "config.json")))
-    assert saved["algo"] == "ddpg" and saved["config"]["actor_network"]["hidden"] == [8, 8]
-    assert saved["config"]["actor_preact_penalty"] == 0.01
-    # the saturation diagnostics reach progress.csv: finite in the last training row (updates ran), a share in [0, 1]
-    with open(os.path.join(run, "progress.csv")) as f:
-        rows = list(csv.DictReader(f))
-    last = [r for r in rows if r.get("train/updates")][-1]  # the last training row (eval rows leave it empty)
-    assert float(last["train/updates"]) > 0 and np.isfinite(float(last["train/preact_abs"]))
-    assert 0.0 <= float(last["train/saturated"]) <= 1.0
-    assert (
-        saved["config"]["num_envs"] == train_mjx.CPU_NUM_ENVS and latest_checkpoint(run) == 64
-    )  # CPU default
-    for name in ("progress.csv", "policy.npz", "run_args.json", "tb"):
-        assert os.path.exists(os.path.join(run, name)), name
-    assert train_mjx.main(["--resume", run, "--no-progress-bar"]) == 0  # already complete: nothing to do
-    assert export.main([run, "--out", os.path.join(runs, "p.npz"), "--check"]) == 0
-    np.testing.assert_array_equal(
-        np.load(os.path.join(runs, "p.npz"))["p/head/kernel"],
-        np.load(os.path.join(run, "policy.npz"))["p/head/kernel"],
-    )
+# ---- evaluation ----
 
 
 def test_no_evaluation_when_eval_episodes_is_zero() -> None:
     """``eval_episodes=0`` trains without evaluating (the policy is evaluated afterwards, batched with others)."""
     with pytest.raises(ValueError, match="eval_episodes must be >= 0"):
-        DDPGConfig(eval_episodes=-1)
+        LoopConfig(eval_episodes=-1)
     e = 8
-    cfg = DDPGConfig(
+    cfg, run = _configs(
         num_envs=e, total_steps=e * 4, batch_size=8, replay_size=e * 8, warmup_steps=e, learning_starts=e,
         updates_per_iteration=1,
         log_every=e * 2, eval_every=e * 2, eval_episodes=0, checkpoint_every=0,
         actor_network=NetworkConfig(hidden=(8,)), critic_network=NetworkConfig(hidden=(8,)),
     )  # fmt: skip
     logged: list[dict] = []
-    _, metrics = train(BanditEnv(), cfg, progress_fn=lambda s, m: logged.append(dict(m)))
+    _, metrics = train(BanditEnv(), cfg, run, progress_fn=lambda s, m: logged.append(dict(m)))
     assert logged and not any(k.startswith("eval/") for m in logged for k in m)
     assert "train/critic_loss" in metrics and not any(k.startswith("eval/") for k in metrics)
-
-
-def test_cpu_smoke_run_caps_the_default_updates() -> None:
-    """The CPU default run (no --num-envs / --total-steps) keeps 1 DDPG update per iteration; the GPU default is 8."""
-    train_mjx = _load_script("train_mjx")
-    assert DDPGConfig().updates_per_iteration == 8
-    cfg = train_mjx._cpu_warmup(DDPGConfig(), train_mjx.CPU_TOTAL_STEPS)
-    assert cfg.updates_per_iteration == train_mjx.CPU_UPDATES_PER_ITERATION == 1
-    assert cfg.batch_size == train_mjx.CPU_BATCH_SIZE and cfg.warmup_steps <= train_mjx.CPU_TOTAL_STEPS // 4

@@ -13,7 +13,9 @@ import pytest
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo.networks import make_inference_fn
 
-from mjxcath.algos import checkpoint, ppo
+from mjxcath.algos import checkpoint, loop, ppo
+from mjxcath.algos.config import LoopConfig
+from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
 from mjxcath.envs.base import Env, State
 from mjxcath.envs.probes import BanditEnv, ImageProbeEnv
@@ -135,27 +137,37 @@ def test_gae_matches_python_loop_with_truncation_and_termination() -> None:
 
 
 SMALL = ppo.PPOConfig(
-    total_steps=16 * 4 * 6,
-    num_envs=16,
     unroll_length=4,
     num_minibatches=2,
     num_epochs=2,
     policy_network=NetworkConfig(hidden=(32,)),
     value_network=NetworkConfig(hidden=(32,)),
-    eval_every=16 * 4 * 2,
+)
+BATCH = 16 * 4  # num_envs * unroll_length: env steps per iteration
+SMALL_LOOP = LoopConfig(
+    total_steps=BATCH * 6,
+    num_envs=16,
+    log_every=BATCH,  # a report every iteration
+    eval_every=BATCH * 2,
     eval_episodes=4,
     eval_max_steps=20,
-    checkpoint_every=16 * 4 * 3,
+    checkpoint_every=BATCH * 3,
 )
+
+
+def _deterministic_action(nets: Any, normalizer: Any, policy: Any, obs: Any, action_size: int) -> jax.Array:
+    """The mode ``tanh(loc)`` of the policy with its normaliser, through the shared deterministic action."""
+    return deterministic_action(nets.policy_network.apply(normalizer, policy, obs), action_size)
 
 
 def test_rollout_bootstraps_on_final_obs_value() -> None:
     """The value target of a time-out step is V(final_obs), not V(first obs of the next episode)."""
     env = PointProbe(horizon=3)
-    config = dataclasses.replace(SMALL, num_envs=4, unroll_length=7, num_minibatches=1)
-    nets = ppo.make_networks(env.observation_shape, env.action_size, config)
-    ts = ppo.init_train_state(env, nets, config, ppo.make_optimizer(config))
-    _, data = jax.jit(lambda ts, k: ppo.rollout(ts, k, env, nets, config))(ts, jax.random.PRNGKey(1))
+    config = dataclasses.replace(SMALL, unroll_length=7, num_minibatches=1)
+    learner = ppo.Learner.create(env, config, num_envs=4)
+    nets = learner.nets
+    ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
+    _, data = jax.jit(learner.rollout)(ts, jax.random.PRNGKey(1))
     value_fn = jax.jit(lambda o: nets.value_network.apply(ts.normalizer, ts.params.value, o))
     assert float(data.done.sum()) == 2 * 4  # time-outs after steps 3 and 6
     assert float(data.termination.sum()) == 0.0
@@ -172,8 +184,6 @@ def test_rollout_bootstraps_on_final_obs_value() -> None:
 
 
 BANDIT = ppo.PPOConfig(
-    total_steps=64 * 8 * 30,
-    num_envs=64,
     unroll_length=8,
     num_minibatches=4,
     num_epochs=4,
@@ -181,8 +191,9 @@ BANDIT = ppo.PPOConfig(
     entropy_cost=1e-4,
     policy_network=NetworkConfig(hidden=(64, 64)),
     value_network=NetworkConfig(hidden=(64, 64)),
-    eval_every=0,
-    checkpoint_every=0,
+)
+BANDIT_LOOP = LoopConfig(
+    total_steps=64 * 8 * 30, num_envs=64, log_every=64 * 8, eval_every=0, checkpoint_every=0
 )
 
 
@@ -195,7 +206,7 @@ def _policy_action(config: ppo.PPOConfig, params: Any, obs: Any, action_size: in
 def test_ppo_solves_bandit_probe() -> None:
     """The shared 1-step bandit probe: the deterministic policy gets close to the known optimum a*(c)."""
     env = BanditEnv()
-    params, metrics = ppo.train(env, BANDIT)
+    params, metrics = ppo.train(env, BANDIT, BANDIT_LOOP)
     obs = jax.random.uniform(jax.random.PRNGKey(3), (256, 2), minval=-1.0, maxval=1.0)
     err = np.linalg.norm(
         np.asarray(_policy_action(BANDIT, params, obs, 2) - env.optimal_action(obs)), axis=-1
@@ -215,35 +226,38 @@ def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     env = PointProbe(horizon=5)
     calls: list[tuple[int, dict[str, float]]] = []
     full, m_full = ppo.train(
-        env, SMALL, run_dir=str(tmp_path / "full"), progress_fn=lambda s, m: calls.append((s, m))
+        env, SMALL, SMALL_LOOP, run_dir=str(tmp_path / "full"), progress_fn=lambda s, m: calls.append((s, m))
     )
-    again, m_again = ppo.train(env, SMALL)
+    again, m_again = ppo.train(env, SMALL, SMALL_LOOP)
     assert _leaves_equal(full, again)
     assert m_full == pytest.approx(m_again, nan_ok=True)
 
-    half = dataclasses.replace(SMALL, total_steps=SMALL.checkpoint_every)
+    half = dataclasses.replace(SMALL_LOOP, total_steps=SMALL_LOOP.checkpoint_every)
     run = str(tmp_path / "resumed")
-    ppo.train(env, half, run_dir=run)
-    assert checkpoint.latest_checkpoint(run) == SMALL.checkpoint_every
+    ppo.train(env, SMALL, half, run_dir=run)
+    assert checkpoint.latest_checkpoint(run) == SMALL_LOOP.checkpoint_every
     steps: list[int] = []
-    resumed, _ = ppo.train(env, SMALL, run_dir=run, resume=True, progress_fn=lambda s, m: steps.append(s))
-    assert steps[0] == SMALL.checkpoint_every + SMALL.batch_size  # it did not start over
+    resumed, _ = ppo.train(
+        env, SMALL, SMALL_LOOP, run_dir=run, resume=True, progress_fn=lambda s, m: steps.append(s)
+    )
+    assert steps[0] == SMALL_LOOP.checkpoint_every + BATCH  # it did not start over
     assert _leaves_equal(full, resumed)
     # the whole final training state (params, optimiser, normaliser, envs, rng) is the same
-    nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
-    target = ppo.init_train_state(env, nets, SMALL, ppo.make_optimizer(SMALL))
-    end = SMALL.num_iterations * SMALL.batch_size
-    ts_full = ppo.restore_train_state(str(tmp_path / "full"), target, end)
-    ts_resumed = ppo.restore_train_state(run, target, end)
-    assert int(ts_full.iteration) == SMALL.num_iterations
+    learner = ppo.Learner.create(env, SMALL, SMALL_LOOP.num_envs)
+    target = jax.jit(learner.init)(jax.random.PRNGKey(SMALL_LOOP.seed))
+    iterations = loop.num_iterations(SMALL_LOOP.total_steps, BATCH)
+    ts_full = ppo.restore_train_state(str(tmp_path / "full"), target, iterations * BATCH)
+    ts_resumed = ppo.restore_train_state(run, target, iterations * BATCH)
+    assert int(ts_full.iteration) == iterations
     assert _leaves_equal(ts_full, ts_resumed)
     assert not _leaves_equal(ts_full.params, target.params)
     cfg, restored, out_size = ppo.restore_policy(run, env)
     assert cfg == SMALL.policy_network and out_size == 2 and _leaves_equal(restored, resumed)
     assert checkpoint.load_config(run, ppo.PPOConfig) == ("ppo", SMALL)
+    assert checkpoint.load_loop_config(run) == SMALL_LOOP
     assert os.path.exists(os.path.join(run, "policy.npz"))
 
-    assert [s for s, _ in calls] == [SMALL.batch_size * (i + 1) for i in range(SMALL.num_iterations)]
+    assert [s for s, _ in calls] == [BATCH * (i + 1) for i in range(iterations)]
     for k in (
         "train/episode_reward",
         "train/episode_length",
@@ -257,11 +271,8 @@ def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     lengths = [m["train/episode_length"] for _, m in calls if m["train/episodes"] > 0]
     assert len(lengths) >= 4 and all(v == 5.0 for v in lengths)
     # a different seed gives different initial parameters
-    nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
-    opt = ppo.make_optimizer(SMALL)
-    ts0 = ppo.init_train_state(env, nets, SMALL, opt)
-    ts1 = ppo.init_train_state(env, nets, dataclasses.replace(SMALL, seed=1), opt)
-    assert not _leaves_equal(ts0.params, ts1.params)
+    ts1 = jax.jit(learner.init)(jax.random.PRNGKey(1))
+    assert not _leaves_equal(target.params, ts1.params)
 
 
 def _scale_head(policy_params: Any, factor: float) -> Any:
@@ -274,19 +285,18 @@ def _scale_head(policy_params: Any, factor: float) -> Any:
 def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     """policy.npz with the running normaliser folded into the first layer gives the JAX action within 1e-5."""
     env = PointProbe(horizon=5)
-    nets = ppo.make_networks(env.observation_shape, env.action_size, SMALL)
-    ts = ppo.init_train_state(env, nets, SMALL, ppo.make_optimizer(SMALL))
+    learner = ppo.Learner.create(env, SMALL, SMALL_LOOP.num_envs)
+    nets = learner.nets
+    ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     batch = jax.random.normal(jax.random.PRNGKey(2), (500, 2)) * jnp.array([2.0, 0.5]) + jnp.array(
         [1.0, -3.0]
     )
     params = ppo.PPOPolicyParams(running_statistics.update(ts.normalizer, batch), ts.params.policy, None)
     # make the policy output non-trivial (the head is initialised near zero)
     params = params._replace(policy=_scale_head(params.policy, 30.0))
-    path = ppo.export_ppo_policy(
-        str(tmp_path), SMALL, params, env.action_size, env.reset(jax.random.PRNGKey(0)).obs
-    )
+    path = _export(str(tmp_path), SMALL, params, env.action_size, learner.example_obs)
     obs = jax.random.normal(jax.random.PRNGKey(4), (64, 2)) * 3.0
-    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
+    want = np.asarray(_deterministic_action(nets, params.normalizer, params.policy, obs, env.action_size))
     got = NumpyPolicy(path)(np.asarray(obs))
     assert np.abs(want).max() > 0.1 and np.std(want) > 0.05
     # brax's own inference function takes our (normalizer, policy, value) params
@@ -295,13 +305,20 @@ def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-def _final_train_state(run_dir: str, env: Env, config: ppo.PPOConfig) -> ppo.TrainState:
-    """The newest checkpointed training state of a run."""
-    nets = ppo.make_networks(
-        env.observation_shape, env.action_size, config, env.reset(jax.random.PRNGKey(0)).obs
+def _export(
+    path: str, config: ppo.PPOConfig, params: ppo.PPOPolicyParams, action_size: int, example: Any
+) -> str:
+    """policy.npz of the deterministic policy (normaliser folded in), as the training loop writes it."""
+    folded = ppo.deterministic_policy_params(config, params, example)
+    return export_policy(
+        path, config.policy_network, folded, action_size, example, output_size=2 * action_size
     )
-    target = ppo.init_train_state(env, nets, config, ppo.make_optimizer(config))
-    return ppo.restore_train_state(run_dir, target)
+
+
+def _final_train_state(run_dir: str, env: Env, config: ppo.PPOConfig, num_envs: int) -> ppo.TrainState:
+    """The newest checkpointed training state of a run."""
+    learner = ppo.Learner.create(env, config, num_envs)
+    return ppo.restore_train_state(run_dir, jax.jit(learner.init)(jax.random.PRNGKey(0)))
 
 
 TINY_CNN = NetworkConfig(
@@ -313,24 +330,23 @@ def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None
     """Through train() on {"pixels", "state"} observations (CNN encoder; state features after the pixels'):
     the returned params, policy.npz and the JAX policy with its normaliser agree within 1e-5."""
     env = ImageProbeEnv(size=12, obs_type="dict", episode_length=5)
-    config = dataclasses.replace(
-        SMALL, total_steps=SMALL.batch_size * 2, policy_network=TINY_CNN, value_network=TINY_CNN
-    )
-    folded, _ = ppo.train(env, config, run_dir=str(tmp_path))
-    params = ppo.policy_params_of(_final_train_state(str(tmp_path), env, config))
+    config = dataclasses.replace(SMALL, policy_network=TINY_CNN, value_network=TINY_CNN)
+    run = dataclasses.replace(SMALL_LOOP, total_steps=BATCH * 2)
+    folded, _ = ppo.train(env, config, run, run_dir=str(tmp_path))
+    params = ppo.policy_params_of(_final_train_state(str(tmp_path), env, config, run.num_envs))
     assert float(np.abs(np.asarray(params.normalizer.mean)).sum()) > 0  # the normaliser was updated
     example = env.reset(jax.random.PRNGKey(0)).obs
     nets = ppo.make_networks(env.observation_shape, env.action_size, config, example)
     obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 32)).obs
-    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
+    want = np.asarray(_deterministic_action(nets, params.normalizer, params.policy, obs, 2))
     np.testing.assert_allclose(_policy_action(config, folded, obs, 2), want, atol=1e-5)
     np.testing.assert_allclose(
         NumpyPolicy(str(tmp_path / "policy.npz"))(jax.tree.map(np.asarray, obs)), want, atol=1e-5
     )
     # a larger output layer, so the comparison is not near zero
     params = params._replace(policy=_scale_head(params.policy, 30.0))
-    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
-    got = NumpyPolicy(ppo.export_ppo_policy(str(tmp_path / "x.npz"), config, params, 2, example))
+    want = np.asarray(_deterministic_action(nets, params.normalizer, params.policy, obs, 2))
+    got = NumpyPolicy(_export(str(tmp_path / "x.npz"), config, params, 2, example))
     got = got(jax.tree.map(np.asarray, obs))
     assert got.shape == (32, 2) and np.std(want) > 0.05, want
     np.testing.assert_allclose(got, want, atol=1e-5)
@@ -342,21 +358,24 @@ def test_ppo_learns_image_probe_from_pixels() -> None:
     measured: eval success 0.16 after 5k steps, 1.0 after 20k)."""
     env = ImageProbeEnv(size=12, obs_type="pixels", episode_length=20)
     config = ppo.PPOConfig(
-        total_steps=64 * 16 * 25,
-        num_envs=64,
         unroll_length=16,
         num_minibatches=4,
         learning_rate=1e-3,
         discounting=0.95,
         policy_network=TINY_CNN,
         value_network=TINY_CNN,
+    )
+    run = LoopConfig(
+        total_steps=64 * 16 * 25,
+        num_envs=64,
+        log_every=64 * 16,
         eval_every=64 * 16 * 5,
         eval_episodes=32,
         checkpoint_every=0,
     )
     evals: list[float] = []
     _, metrics = ppo.train(
-        env, config, progress_fn=lambda s, m: evals.append(m.get("eval/success_rate", -1.0))
+        env, config, run, progress_fn=lambda s, m: evals.append(m.get("eval/success_rate", -1.0))
     )
     evals = [e for e in evals if e >= 0]
     assert evals[0] < 0.5 and metrics["eval/success_rate"] > 0.8, (evals, metrics)
@@ -370,19 +389,13 @@ def test_ppo_on_tiny_navigation_env_checkpoints_mjx_state(tmp_path: Any) -> None
     from helpers import tiny_jax_env
 
     env = tiny_jax_env(obs_type="both", image_size=48)
-    config = ppo.PPOConfig(
-        total_steps=8 * 4 * 2,
-        num_envs=8,
-        unroll_length=4,
-        num_minibatches=2,
-        num_epochs=1,
-        eval_episodes=2,
-        eval_max_steps=5,
-        checkpoint_every=8 * 4,
+    config = ppo.PPOConfig(unroll_length=4, num_minibatches=2, num_epochs=1)
+    run = LoopConfig(
+        total_steps=8 * 4 * 2, num_envs=8, eval_episodes=2, eval_max_steps=5, checkpoint_every=8 * 4
     )
-    folded, metrics = ppo.train(env, config, run_dir=str(tmp_path))
+    folded, metrics = ppo.train(env, config, run, run_dir=str(tmp_path))
     assert np.isfinite(metrics["train/total_loss"]) and np.isfinite(metrics["eval/episode_reward"])
-    ts = _final_train_state(str(tmp_path), env, config)
+    ts = _final_train_state(str(tmp_path), env, config, run.num_envs)
     assert int(ts.iteration) == 2
     assert any(x.size == 0 for x in jax.tree.leaves(ts.env_state.data))
     cfg, restored, _ = ppo.restore_policy(str(tmp_path), env)
@@ -392,9 +405,9 @@ def test_ppo_on_tiny_navigation_env_checkpoints_mjx_state(tmp_path: Any) -> None
 def test_no_evaluation_when_eval_episodes_is_zero() -> None:
     """``eval_episodes=0``: PPO trains and logs without ever evaluating (evaluate.py does it afterwards)."""
     with pytest.raises(ValueError, match="eval_episodes must be >= 0"):
-        dataclasses.replace(SMALL, eval_episodes=-1)
+        dataclasses.replace(SMALL_LOOP, eval_episodes=-1)
     logged: list[dict] = []
-    config = dataclasses.replace(SMALL, eval_episodes=0, checkpoint_every=0)
-    _, metrics = ppo.train(PointProbe(horizon=3), config, progress_fn=lambda s, m: logged.append(dict(m)))
-    assert len(logged) == config.num_iterations
+    run = dataclasses.replace(SMALL_LOOP, eval_episodes=0, checkpoint_every=0)
+    _, metrics = ppo.train(PointProbe(horizon=3), SMALL, run, progress_fn=lambda s, m: logged.append(dict(m)))
+    assert len(logged) == loop.num_iterations(run.total_steps, BATCH)
     assert not any(k.startswith("eval/") for m in logged for k in m) and "train/episode_reward" in metrics

@@ -16,8 +16,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from mjxcath.algos.ddpg import DDPGConfig
-from mjxcath.algos.ppo import PPOConfig
+from mjxcath.algos.config import LoopConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -27,25 +26,25 @@ COMMON = textwrap.dedent(
     import jax
     import numpy as np
     from mjxcath.algos import ddpg, ppo, sharding
+    from mjxcath.algos.config import LoopConfig
     from mjxcath.algos.networks import NetworkConfig
     from mjxcath.envs.probes import BanditEnv, PointMassEnv
 
     SMALL = NetworkConfig(hidden=(16, 16))
     OUT = sys.argv[1]
 
-    def ddpg_config(total_steps, num_devices, checkpoint_every=0):
-        return ddpg.DDPGConfig(
-            num_envs=8, num_devices=num_devices, unroll_length=2, total_steps=total_steps, batch_size=32,
-            replay_size=96, warmup_steps=16, learning_starts=16, updates_per_iteration=2, log_every=16,
-            eval_every=0, eval_episodes=4, eval_max_steps=4, actor_network=SMALL,
-            critic_network=SMALL, noise_type="ou", n_step=2, checkpoint_every=checkpoint_every,
-        )
+    DDPG = ddpg.DDPGConfig(
+        unroll_length=2, batch_size=32, replay_size=96, warmup_steps=16, learning_starts=16,
+        updates_per_iteration=2, actor_network=SMALL, critic_network=SMALL, noise_type="ou", n_step=2,
+    )
+    PPO = ppo.PPOConfig(
+        unroll_length=4, num_minibatches=2, num_epochs=2, policy_network=SMALL, value_network=SMALL
+    )
 
-    def ppo_config(total_steps, num_devices, checkpoint_every=0):
-        return ppo.PPOConfig(
-            num_envs=8, num_devices=num_devices, unroll_length=4, total_steps=total_steps,
-            num_minibatches=2, num_epochs=2, eval_every=0, eval_episodes=4, eval_max_steps=4,
-            checkpoint_every=checkpoint_every, policy_network=SMALL, value_network=SMALL,
+    def loop_config(total_steps, num_devices, checkpoint_every=0, mesh_always=False):
+        return LoopConfig(
+            num_envs=8, num_devices=num_devices, total_steps=total_steps, log_every=16, eval_every=0,
+            eval_episodes=4, eval_max_steps=4, checkpoint_every=checkpoint_every, mesh_always=mesh_always,
         )
 
     def flat(params):
@@ -59,7 +58,7 @@ WRITE = COMMON + textwrap.dedent(
     assert jax.local_device_count() == 4, jax.devices()
     env_d, env_p = BanditEnv(), PointMassEnv(episode_length=6)
     # the placement splits the env axis (axis 1 of the replay) and replicates the rest
-    learner = ddpg.Learner.create(env_d, ddpg_config(96, 4))
+    learner = ddpg.Learner.create(env_d, DDPG, 8)
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     shardings = sharding.train_state_shardings(ts, sharding.make_mesh(4), 8, ddpg.DATA_PARALLEL_AXES)
     placed = sharding.place(ts, shardings)
@@ -70,10 +69,10 @@ WRITE = COMMON + textwrap.dedent(
     assert kernel.sharding.is_fully_replicated and len(kernel.sharding.device_set) == 4
     init = flat(learner.policy_params(ts))
     out = {"ddpg_init": init}
-    for name, algo, env, make in (("ddpg", ddpg, env_d, ddpg_config), ("ppo", ppo, env_p, ppo_config)):
-        params, _ = algo.train(env, make(96, 1))
+    for name, algo, env, cfg in (("ddpg", ddpg, env_d, DDPG), ("ppo", ppo, env_p, PPO)):
+        params, _ = algo.train(env, cfg, loop_config(96, 1))
         out[f"{name}_1"] = flat(params)
-        params, _ = algo.train(env, make(96, 4, checkpoint_every=48), run_dir=f"{OUT}/{name}_run")
+        params, _ = algo.train(env, cfg, loop_config(96, 4, checkpoint_every=48), run_dir=f"{OUT}/{name}_run")
         out[f"{name}_4"] = flat(params)
     np.savez(f"{OUT}/params.npz", **out)
     """
@@ -82,12 +81,12 @@ WRITE = COMMON + textwrap.dedent(
 # 1 device: drop the final 4-device checkpoint, resume the midway one and finish the run.
 RESUME = COMMON + textwrap.dedent(
     """
-    import dataclasses, os, shutil
+    import os, shutil
     from mjxcath.algos.checkpoint import latest_checkpoint
     assert jax.local_device_count() == 1, jax.devices()
     out = {}
-    for name, algo, env, make in (
-        ("ddpg", ddpg, BanditEnv(), ddpg_config), ("ppo", ppo, PointMassEnv(episode_length=6), ppo_config)
+    for name, algo, env, cfg in (
+        ("ddpg", ddpg, BanditEnv(), DDPG), ("ppo", ppo, PointMassEnv(episode_length=6), PPO)
     ):
         run_dir = f"{OUT}/{name}_run"
         assert latest_checkpoint(run_dir) == 96, latest_checkpoint(run_dir)
@@ -95,10 +94,10 @@ RESUME = COMMON + textwrap.dedent(
         assert 0 < latest_checkpoint(run_dir) < 96
         _, policy, _ = algo.restore_policy(run_dir, env)  # a 4-device checkpoint, restored on 1 device
         out[f"{name}_policy"] = flat(policy)
-        params, _ = algo.train(env, make(96, 1, checkpoint_every=48), run_dir=run_dir, resume=True)
+        params, _ = algo.train(env, cfg, loop_config(96, 1, checkpoint_every=48), run_dir=run_dir, resume=True)
         out[f"{name}_resumed"] = flat(params)
         # the data-parallel code path on a 1-device mesh (what a single GPU can check of it)
-        params, _ = algo.train(env, dataclasses.replace(make(96, 1), mesh_always=True))
+        params, _ = algo.train(env, cfg, loop_config(96, 1, mesh_always=True))
         out[f"{name}_mesh1"] = flat(params)
     np.savez(f"{OUT}/resumed.npz", **out)
     """
@@ -135,10 +134,11 @@ def test_data_parallel_matches_single_device_and_checkpoints_reshard(tmp_path: o
         np.testing.assert_allclose(r[f"{name}_mesh1"], p[f"{name}_1"], rtol=1e-4, atol=1e-5, err_msg=name)
 
 
-@pytest.mark.parametrize("cls", [DDPGConfig, PPOConfig])
-def test_num_envs_must_divide_across_devices(cls: type) -> None:
+def test_num_envs_must_divide_across_devices() -> None:
     with pytest.raises(ValueError, match="not divisible by num_devices"):
-        cls(num_envs=6, num_devices=4)
+        LoopConfig(num_envs=6, num_devices=4)
     with pytest.raises(ValueError, match="num_devices must be >= 0"):
-        cls(num_envs=8, num_devices=-1)
-    assert cls(num_envs=6, num_devices=0).num_devices == 0  # resolved against the local devices in train
+        LoopConfig(num_envs=8, num_devices=-1)
+    assert (
+        LoopConfig(num_envs=6, num_devices=0).num_devices == 0
+    )  # resolved against the local devices in train

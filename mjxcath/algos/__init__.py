@@ -1,34 +1,39 @@
-"""Learners for mjxcath (DDPG, PPO) and the pieces they share.
+"""Learners for mjxcath (DDPG, PPO), their one training loop and the pieces they share.
 
 Shared, algorithm-agnostic modules:
-  * ``config``: ``TrainConfig``, the fields and checks every learner's frozen config dataclass extends (seed,
-    budget, devices, evaluation, checkpoints).
+  * ``config``: ``LoopConfig``, the run settings every learner takes (seed, budget, devices, log/eval/checkpoint
+    intervals); the algorithms' configs hold only their hyper-parameters.
+  * ``loop``: the host loop (``train``: placement, resume, donation, boundaries, export), the ``Learner``
+    protocol and ``scan_chunk`` (a chunk of iterations on device).
   * ``networks``: ``NetworkConfig``, ``NatureCNN``, ``MLP``, ``ObsEncoder`` (uint8 leaf -> CNN with /255,
     float leaf -> MLP or identity, dict -> concat), ``PolicyNetwork`` (deterministic action =
-    ``tanh(out[..., :A])``), ``QNetwork``, ``ValueNetwork``.
-  * ``acting``: batched reset/step, ``ObsCodec`` (compact pixel replay), ``Transition``, ``unroll``,
-    on-device ``EpisodeStats``.
+    ``deterministic_action(out) = tanh(out[..., :A])``), ``QNetwork``, ``ValueNetwork``.
+  * ``optim``: ``make_optimizer`` (Adam, optional global-norm clip, constant or scheduled learning rate).
+  * ``acting``: batched reset/step, ``example_obs``, ``ObsCodec`` (compact pixel replay), ``Transition``,
+    ``unroll``, on-device ``EpisodeStats``.
   * ``replay``: fixed-shape time-major ring buffer on device, uniform and n-step sampling.
   * ``evaluation``: ``make_evaluator(env, policy_apply, num_episodes, max_steps)`` -> jitted eval.
   * ``logging``: ``progress_fn(step, metrics)`` callbacks (tqdm, CSV, TensorBoard),
     keys ``train/*``, ``eval/*``.
   * ``checkpoint``: orbax ``Checkpointer``, ``latest_checkpoint``, config JSON
-    (``save_config``/``load_config``).
+    (``save_config``/``load_config``/``load_loop_config``).
   * ``export``: ``export_policy`` -> ``policy.npz`` for ``mjxcath.numpy_policy.NumpyPolicy``.
 
-Algorithm module contract (``mjxcath.algos.ddpg``, ``mjxcath.algos.ppo``)::
+Algorithm package contract (``mjxcath.algos.ddpg``, ``mjxcath.algos.ppo``; brax's layout: ``config``,
+``networks``, ``losses``, ``train``)::
 
-    CONFIG_CLASS                       # the frozen config dataclass (else found as <ALGO>Config)
-    train(env, config, *, run_dir=None, progress_fn=None, eval_env=None, resume=False)
+    CONFIG_CLASS                       # the frozen hyper-parameter dataclass
+    Learner.create(env, config, num_envs)   # a loop.Learner
+    train(env, config, loop_config, *, run_dir=None, progress_fn=None, eval_env=None, resume=False)
         -> (policy_params, metrics)
     restore_policy(run_dir, env, step=None) -> (network_config, policy_params, output_size)  # for export
 
-``train`` runs ``config.total_steps`` env steps (summed over parallel envs); with ``run_dir`` it writes
+``train`` runs ``loop_config.total_steps`` env steps (summed over parallel envs); with ``run_dir`` it writes
 ``config.json``, checkpoints under ``run_dir/checkpoints`` and ``policy.npz`` at the end; ``resume=True``
 continues from the newest checkpoint in ``run_dir`` and ends with the same parameters as an uninterrupted run.
 ``progress_fn(step, metrics)`` receives ``train/*`` and ``eval/*`` floats. ``policy_params`` are the params of
 a ``networks.PolicyNetwork(network_config, output_size)``, whose deterministic action ``tanh(out[..., :A])``
-is what ``export.export_policy`` writes; ``metrics`` are the last logged metrics.
+is what ``export.export_policy`` writes; ``metrics`` are the last reported metrics.
 """
 
 from mjxcath.algos.networks import MLP, NatureCNN, NetworkConfig, ObsEncoder, PolicyNetwork, QNetwork

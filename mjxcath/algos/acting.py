@@ -19,6 +19,12 @@ from mjxcath.envs.base import Env, State
 PyTree = Any
 
 
+def example_obs(env: Env) -> PyTree:
+    """One unbatched observation's shapes and dtypes (``jax.ShapeDtypeStruct`` leaves): what network init,
+    normaliser folding and ``policy.npz`` export need; traced, never run or compiled."""
+    return jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+
+
 def batched_reset(env: Env, rng: jax.Array, num_envs: int) -> State:
     """``num_envs`` envs reset from split keys of ``rng``; every State leaf gets a leading ``(E,)`` axis."""
     return jax.vmap(env.reset)(jax.random.split(rng, num_envs))

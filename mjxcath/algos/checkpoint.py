@@ -2,7 +2,7 @@
 
 Layout of a run directory::
 
-    runs/<name>/config.json            # {"algo": ..., "config": {...}} of the run (written once)
+    runs/<name>/config.json            # {"algo": ..., "config": {...}, "loop": {...}, ...} of the run
     runs/<name>/checkpoints/<step>/    # orbax StandardSave of the whole training-state pytree
 
 Orbax writes each checkpoint to a temporary folder and renames it when complete, so a run killed mid-save
@@ -56,21 +56,54 @@ def config_from_dict(cls: type[T], data: dict[str, Any]) -> T:
     return cls(**kwargs)
 
 
-def save_config(run_dir: str, config: Any, algo: str) -> str:
-    """Write ``<run_dir>/config.json`` = ``{"algo": algo, "config": {...}}``; returns its path."""
+def _read_json(path: str) -> dict[str, Any]:
+    with open(path) as f:
+        return json.load(f)
+
+
+def save_config(run_dir: str, config: Any, algo: str, loop: Any = None) -> str:
+    """Record ``{"algo": algo, "config": {...}}`` (and ``"loop"``) in ``<run_dir>/config.json``, keeping the
+    file's other entries (the CLI records the env and probe there too); returns its path."""
     os.makedirs(run_dir, exist_ok=True)
     path = os.path.join(run_dir, CONFIG_FILE)
+    data = _read_json(path) if os.path.exists(path) else {}
+    data.update({"algo": algo, "config": config_to_dict(config)})
+    if loop is not None:
+        data["loop"] = config_to_dict(loop)
     with atomic_open(path) as f:
-        json.dump({"algo": algo, "config": config_to_dict(config)}, f, indent=2, sort_keys=True)
+        json.dump(data, f, indent=2, sort_keys=True)
     return path
 
 
+#: Fields that configs written before the loop/algorithm split held and that no config has any more.
+STALE_FIELDS = ("num_timesteps", "num_eval_envs")
+
+
+def _split_legacy(data: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(algorithm fields, loop fields)`` of a saved config: its ``config`` and ``loop`` entries, or for a run
+    written before they were split, its ``config`` entry divided by the fields of ``LoopConfig``."""
+    from mjxcath.algos.config import LoopConfig
+
+    cfg = {k: v for k, v in data["config"].items() if k not in STALE_FIELDS}
+    if "loop" in data:
+        return cfg, data["loop"]
+    names = {f.name for f in dataclasses.fields(LoopConfig)}
+    return {k: v for k, v in cfg.items() if k not in names}, {k: v for k, v in cfg.items() if k in names}
+
+
 def load_config(run_dir: str, cls: type[T] | None = None) -> tuple[str, T | dict[str, Any]]:
-    """``(algo, config)`` from ``<run_dir>/config.json``; the config as ``cls`` if given, else a dict."""
-    with open(os.path.join(run_dir, CONFIG_FILE)) as f:
-        data = json.load(f)
-    cfg = data["config"]
+    """``(algo, config)`` from ``<run_dir>/config.json``: the algorithm's hyper-parameters as ``cls`` if given,
+    else a dict."""
+    data = _read_json(os.path.join(run_dir, CONFIG_FILE))
+    cfg = _split_legacy(data)[0]
     return data["algo"], (config_from_dict(cls, cfg) if cls is not None else cfg)
+
+
+def load_loop_config(run_dir: str) -> Any:
+    """The ``LoopConfig`` recorded in ``<run_dir>/config.json``."""
+    from mjxcath.algos.config import LoopConfig
+
+    return config_from_dict(LoopConfig, _split_legacy(_read_json(os.path.join(run_dir, CONFIG_FILE)))[1])
 
 
 def _leaf_key(i: int) -> str:

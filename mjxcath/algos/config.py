@@ -1,7 +1,7 @@
-"""``TrainConfig``: the fields every learner's config has (seed, budget, env batch across devices, evaluation,
-checkpoints) and their checks, written once. ``ddpg.DDPGConfig`` and ``ppo.PPOConfig`` extend it with their own
-hyper-parameters (a subclass may give a shared field another default: PPO's ``num_envs``, DDPG's
-``eval_every``). Saved with every checkpoint as ``config.json`` (``checkpoint.save_config``)."""
+"""``LoopConfig``: the run-level settings every learner's training loop takes (seed, budget, env batch across
+devices, logging, evaluation, checkpoints). The algorithms' own configs (``mjxcath.algos.ddpg.DDPGConfig``,
+``mjxcath.algos.ppo.PPOConfig``) hold only their hyper-parameters. Both are saved in ``config.json`` beside the
+checkpoints (``checkpoint.save_config``)."""
 
 from __future__ import annotations
 
@@ -10,14 +10,22 @@ import dataclasses
 from mjxcath.algos import sharding
 
 
+def check_at_least(owner: str, name: str, value: float, low: float, meaning: str = "") -> None:
+    """``ValueError`` naming ``owner.name`` and its valid range unless ``value >= low`` (NaN fails too)."""
+    if not value >= low:
+        extra = f" ({meaning})" if meaning else ""
+        raise ValueError(f"{owner}.{name} must be >= {low}{extra}, got {value}")
+
+
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """What every training run has. Step counts are env steps summed over all parallel envs."""
+class LoopConfig:
+    """How a training run goes, whatever the algorithm. Step counts are env steps summed over all parallel
+    envs; intervals are rounded to whole training iterations by the loop (``loop.chunk_plan``)."""
 
     seed: int = 0
     """PRNG seed; a run is deterministic for a seed."""
     total_steps: int = 600_000
-    """Env steps to train for (rounded up to whole iterations)."""
+    """Env steps to train for (rounded up to whole iterations); a resumed run may be given more to extend it."""
     num_envs: int = 1024
     """Parallel environments stepped together."""
     num_devices: int = 1
@@ -25,11 +33,14 @@ class TrainConfig:
     mesh_always: bool = False
     """Place the training state on a device mesh and jit with shardings even on one device: the data-parallel
     code path of ``num_devices > 1``, runnable (and checkable) on a single GPU."""
-    eval_every: int = 100_000
+    log_every: int = 10_000
+    """Env steps between progress reports (0 = only at the end); one jitted call covers the steps between two
+    reports."""
+    eval_every: int = 50_000
     """Env steps between evaluations of the deterministic policy (0 = only at the end)."""
     eval_episodes: int = 10
     """Episodes per evaluation (paper: 10), run in parallel (0 = no evaluation during training: evaluate the
-    exported policy afterwards, e.g. several runs in one batch with ``scripts/evaluate.py``)."""
+    exported policy afterwards, e.g. several runs in one batch with ``mjxcath-eval``)."""
     eval_max_steps: int = 2000
     """Cap on the steps of an evaluation episode (the env's own time limit normally ends it first)."""
     checkpoint_every: int = 100_000
@@ -38,11 +49,14 @@ class TrainConfig:
     """Newest checkpoints kept on disk."""
 
     def __post_init__(self) -> None:
-        if self.num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
-        if self.num_devices < 0:
-            raise ValueError(f"num_devices must be >= 0 (0 = all local devices), got {self.num_devices}")
+        owner = type(self).__name__
+        check_at_least(owner, "total_steps", self.total_steps, 1)
+        check_at_least(owner, "num_envs", self.num_envs, 1)
+        check_at_least(owner, "num_devices", self.num_devices, 0, "0 = all local devices")
+        for name in ("log_every", "eval_every", "checkpoint_every"):
+            check_at_least(owner, name, getattr(self, name), 0, "0 = only at the end")
+        check_at_least(owner, "eval_episodes", self.eval_episodes, 0, "0 = no evaluation")
+        check_at_least(owner, "eval_max_steps", self.eval_max_steps, 1)
+        check_at_least(owner, "checkpoints_to_keep", self.checkpoints_to_keep, 1)
         if self.num_devices > 0:
             sharding.check_divisible(self.num_envs, self.num_devices)
-        if self.eval_episodes < 0:
-            raise ValueError(f"eval_episodes must be >= 0 (0 = no evaluation), got {self.eval_episodes}")

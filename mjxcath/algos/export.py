@@ -14,9 +14,13 @@ from mjxcath.policy_file import write_policy
 
 
 def obs_spec_of(example_obs: Any) -> tuple[dict[str, dict[str, Any]], bool]:
-    """``({key: {"shape": [...], "dtype": str}}, is_dict)`` of ONE unbatched observation."""
+    """``({key: {"shape": [...], "dtype": str}}, is_dict)`` of ONE unbatched observation (arrays or
+    ``jax.ShapeDtypeStruct`` leaves)."""
     spec = {
-        k: {"shape": [int(d) for d in np.shape(v)], "dtype": str(np.asarray(v).dtype)}
+        k: {
+            "shape": [int(d) for d in np.shape(v)],
+            "dtype": str(np.dtype(v.dtype if hasattr(v, "dtype") else type(v))),
+        }
         for k, v in obs_leaves(example_obs).items()
     }
     return spec, isinstance(example_obs, dict)
@@ -38,7 +42,7 @@ def export_policy(
       network: the policy's architecture.
       params: the policy's flax params (``{"params": {...}}`` or the inner dict).
       action_size: A; actions are ``tanh(out[..., :A])``.
-      example_obs: one unbatched observation (array or dict) fixing shapes/dtypes.
+      example_obs: one unbatched observation (array or dict; ``acting.example_obs(env)``) fixing shapes/dtypes.
       output_size: the head width O >= A (default A).
       env: the env config the policy was trained on (JSON-able), recorded in the file's meta.
     Returns:

@@ -35,7 +35,8 @@ def to_floats(metrics: Mapping[str, Any]) -> dict[str, float]:
 
 
 class ProgressBar:
-    """tqdm progress bar over env steps; shows env-steps/s, ETA and ``show`` metrics in the postfix."""
+    """tqdm progress bar over env steps; shows env-steps/s, ETA and the ``show`` metrics in the postfix (a
+    metric appears once it has a finite value: never ``nan``)."""
 
     def __init__(
         self,
@@ -56,7 +57,8 @@ class ProgressBar:
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
         vals = to_floats(metrics)
         for k in self._show:
-            if k in vals:
+            # NaN = not measured yet (no episode ended since the last report): keep the last value shown, if any
+            if k in vals and math.isfinite(vals[k]):
                 self._post[k.split("/", 1)[-1] if k.startswith("train/") else k] = f"{vals[k]:.3g}"
         if self._post:
             self._bar.set_postfix(self._post, refresh=False)

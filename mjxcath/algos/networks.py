@@ -188,9 +188,19 @@ def deterministic_action(policy_out: jax.Array, action_size: int) -> jax.Array:
 
 
 def dummy_obs(observation_shape: Any, example_obs: Obs | None = None) -> Obs:
-    """A zero observation with one batch axis, for ``init``; dtypes from ``example_obs`` if given."""
+    """A zero observation with one batch axis, for ``init``.
+
+    Dtypes come from ``example_obs`` (one unbatched observation, arrays or ``jax.ShapeDtypeStruct`` leaves, e.g.
+    ``acting.example_obs(env)``) when given; otherwise a leaf named ``pixels`` or of rank >= 3 is a uint8 image
+    and any other leaf float32.
+    """
     if example_obs is not None:
         return jax.tree.map(lambda x: jnp.zeros((1, *x.shape), x.dtype), example_obs)
+
+    def one(key: str | None, shape: Sequence[int]) -> jax.Array:
+        image = key == "pixels" or len(shape) >= 3
+        return jnp.zeros((1, *shape), jnp.uint8 if image else jnp.float32)
+
     if isinstance(observation_shape, dict):
-        return {k: jnp.zeros((1, *s), jnp.float32) for k, s in observation_shape.items()}
-    return jnp.zeros((1, *observation_shape), jnp.float32)
+        return {k: one(k, s) for k, s in observation_shape.items()}
+    return one(None, observation_shape)

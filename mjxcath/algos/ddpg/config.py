@@ -1,0 +1,90 @@
+"""``DDPGConfig``: DDPG's hyper-parameters (run settings such as the seed, budget and env batch: ``LoopConfig``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjxcath.algos.config import LoopConfig, check_at_least
+from mjxcath.algos.networks import NetworkConfig
+
+NOISE_TYPES = ("gaussian", "ou")
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG hyper-parameters. Step counts are env steps summed over all parallel envs."""
+
+    unroll_length: int = 1
+    """Env steps per env per training iteration."""
+    updates_per_iteration: int = 8
+    """Gradient steps per training iteration (8: the setting of every GPU run in docs/RESULTS.md; 1 gives about
+    577 updates in the paper's 600k steps at 1024 envs, learning starting after 10k)."""
+    batch_size: int = 1024
+    """Transitions per gradient step (tens of thousands are fine on a GPU)."""
+    replay_size: int = 1_000_000
+    """Replay capacity in transitions (rounded down to a multiple of num_envs)."""
+    replay_compact_pixels: bool = True
+    """For pixel envs with ``render_from_state``: store render states, re-render sampled batches."""
+    warmup_steps: int = 10_000
+    """Env steps with uniform random actions at the start."""
+    learning_starts: int = 10_000
+    """Env steps before the first gradient step."""
+    gamma: float = 0.99
+    """Discount."""
+    n_step: int = 1
+    """n of n-step returns (1 = one-step TD)."""
+    tau: float = 0.005
+    """Polyak factor: target <- (1 - tau) target + tau online."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critic."""
+    max_grad_norm: float = 0.0
+    """Global gradient-norm clip (0 = off)."""
+    actor_preact_penalty: float = 0.0
+    """Coefficient c of ``c * mean(sum(u^2))`` over the actor's pre-tanh outputs u, added to its loss (0 = off):
+    keeps the actor inside tanh's range where the critic's gradient still reaches it (docs/RESULTS.md: a
+    saturated actor at |u| ~ 43 never recovered)."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this in the critic target."""
+    noise_type: str = "gaussian"
+    """Exploration noise: gaussian | ou (Ornstein-Uhlenbeck, reset at episode ends)."""
+    noise_std: float = 0.1
+    """Noise scale (Gaussian std, or OU sigma) of env 0."""
+    noise_std_max: float = 0.0
+    """If > noise_std: per-env noise scales spread linearly from noise_std (env 0) to this (last env)."""
+    ou_theta: float = 0.15
+    """OU mean-reversion rate."""
+    ou_dt: float = 0.01
+    """OU time step."""
+    shared_encoder: bool = False
+    """Actor uses the critic's encoder (no actor gradient into it); otherwise separate encoders."""
+    actor_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    """Actor architecture (its encoder fields are replaced by the critic's when shared_encoder)."""
+    critic_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    """Critic architecture."""
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        if self.noise_type not in NOISE_TYPES:
+            raise ValueError(f"{owner}.noise_type must be one of {NOISE_TYPES}, got {self.noise_type!r}")
+        for name in ("unroll_length", "n_step", "batch_size", "replay_size"):
+            check_at_least(owner, name, getattr(self, name), 1)
+        for name in (
+            "updates_per_iteration",
+            "warmup_steps",
+            "learning_starts",
+            "noise_std",
+            "noise_std_max",
+        ):
+            check_at_least(owner, name, getattr(self, name), 0)
+        check_at_least(owner, "actor_preact_penalty", self.actor_preact_penalty, 0.0, "0 = off")
+        if not 0.0 <= self.tau <= 1.0:
+            raise ValueError(f"{owner}.tau must be in [0, 1], got {self.tau}")
+
+    def check_loop(self, loop: LoopConfig) -> None:
+        """Checks that need the run's settings too (none for DDPG)."""
+
+    def replay_rows(self, num_envs: int) -> int:
+        """Rows T of the time-major replay buffer (T * num_envs transitions)."""
+        return max(self.replay_size // num_envs, self.unroll_length, self.n_step + 1)

@@ -1,0 +1,60 @@
+"""Proximal Policy Optimisation (PPO) on mjxcath envs, fully on device.
+
+* ``config``: ``PPOConfig``, the hyper-parameters;
+* ``networks``: brax-compatible ``make_networks``, observation normalisation, ``fold_normalizer``;
+* ``losses``: ``compute_gae`` (truncation bootstrapping), ``compute_loss`` (clipped surrogate);
+* ``train``: ``TrainState``, ``Learner`` (one jitted iteration: rollout, GAE, epochs), ``train`` and
+  ``restore_policy`` (the host loop is ``mjxcath.algos.loop``).
+"""
+
+from mjxcath.algos.ppo.config import PPOConfig
+from mjxcath.algos.ppo.losses import Batch, compute_gae, compute_loss, termination_of
+from mjxcath.algos.ppo.networks import (
+    PPOParams,
+    PPOPolicyParams,
+    deterministic_policy_params,
+    fold_normalizer,
+    init_normalizer,
+    make_networks,
+    normalize_obs,
+    state_part,
+)
+from mjxcath.algos.ppo.train import (
+    ALGO,
+    DATA_PARALLEL_AXES,
+    Learner,
+    Rollout,
+    TrainState,
+    policy_params_of,
+    restore_policy,
+    restore_train_state,
+    train,
+)
+
+CONFIG_CLASS = PPOConfig
+
+__all__ = [
+    "ALGO",
+    "Batch",
+    "CONFIG_CLASS",
+    "DATA_PARALLEL_AXES",
+    "Learner",
+    "PPOConfig",
+    "PPOParams",
+    "PPOPolicyParams",
+    "Rollout",
+    "TrainState",
+    "compute_gae",
+    "compute_loss",
+    "deterministic_policy_params",
+    "fold_normalizer",
+    "init_normalizer",
+    "make_networks",
+    "normalize_obs",
+    "policy_params_of",
+    "restore_policy",
+    "restore_train_state",
+    "state_part",
+    "termination_of",
+    "train",
+]
