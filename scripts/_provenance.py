@@ -1,24 +1,6 @@
-"""Provenance of a measurement for the docs: the commit being run."""
+"""Kept for ``scripts/bench_env.py`` and ``scripts/profile_step.py`` until they move into the package: the
+function lives in ``mjxcath.cli.provenance``."""
 
-from __future__ import annotations
+from mjxcath.cli.provenance import commit
 
-import os
-import subprocess
-
-
-def commit() -> str:
-    """Short commit of the working tree (``+dirty`` with uncommitted changes to tracked files).
-
-    A copy without ``.git`` (e.g. a source archive unpacked on a GPU host) reports ``$MJXCATH_COMMIT`` when it is set,
-    else ``unknown``.
-    """
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
-        )
-        return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("MJXCATH_COMMIT", "unknown")
+__all__ = ["commit"]

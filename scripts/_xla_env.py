@@ -1,16 +1,6 @@
-"""Process-wide XLA settings for the scripts (never set at library import)."""
+"""Kept for ``scripts/bench_env.py`` and ``scripts/profile_step.py`` until they move into the package: the
+settings live in ``mjxcath.cli.process``."""
 
-from __future__ import annotations
+from mjxcath.cli.process import CPU_FLAG, set_cpu_xla_flags
 
-import os
-
-CPU_FLAG = "--xla_cpu_use_fusion_emitters=false"
-
-
-def set_cpu_xla_flags() -> None:
-    """On a CPU-only machine, turn off XLA-CPU fusion emitters: deep kinematic chains under MJX ``impl="jax"``
-    otherwise compile exponentially slowly. GPU builds of jaxlib reject the flag, so it is set only where no
-    NVIDIA device is present, and never over a user's own XLA_FLAGS."""
-    if "XLA_FLAGS" in os.environ or os.path.exists("/dev/nvidiactl"):
-        return
-    os.environ["XLA_FLAGS"] = CPU_FLAG
+__all__ = ["CPU_FLAG", "set_cpu_xla_flags"]

@@ -30,8 +30,7 @@ def _machine() -> str:
 
 
 def _commit() -> str:
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from _provenance import commit
+    from mjxcath.cli.provenance import commit
 
     return commit()
 

@@ -16,7 +16,7 @@
 # presets), SIM (training preset, default: the package's training default), ALGO (ddpg | ppo), PHANTOMS, SEEDS,
 # STEPS (env steps per run, default 600000), TAG (suffix of the run names, for runs with other EXTRA flags), EVAL_EPISODES (the trainer's, default 100; 0 = train without evaluating, then run
 # `eval`: one batch for all runs of a phantom; a 2000-step evaluation is latency-bound, so 3 policies x 100
-# episodes took 173 s on an H100 where one took 124-127 s), EXTRA (more train_mjx.py flags), FETCH_POLICIES=1 (copy policy.npz
+# episodes took 173 s on an H100 where one took 124-127 s), EXTRA (more mjxcath-train flags), FETCH_POLICIES=1 (copy policy.npz
 # files to $OUT; they stay in runs/ on the machine for `eval` otherwise).
 # A run cut by the deadline goes on from its last checkpoint (CKPT_EVERY env steps) when the stage meets it again
 # while the machine is warm. Each job is logged to $OUT/<name>.log, the stage's summary to $OUT/log; a failing or cut job is logged and the
@@ -64,15 +64,15 @@ train)
     else
       # cut before any checkpoint: start afresh in an empty folder (progress.csv would append to the old rows)
       [ -d "runs/$name" ] && { echo "=== $name: removing the cut run without a checkpoint" | tee -a "$log"; rm -rf "runs/$name"; }
-      run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py --algo "$algo" --phantom "$phantom" --target bca \
-        --obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --sim "$sim" --seed "$seed" \
+      run "${RUN_LIMIT:-400}" "$name" python scripts/train_mjx.py "$algo" --env.phantom "$phantom" --env.target bca \
+        --env.obs-type pixels --num-envs 1024 --total-steps "${STEPS:-600000}" --env.sim "$sim" --seed "$seed" \
         --no-progress-bar --eval-every "${EVAL_EVERY:-0}" --eval-episodes "${EVAL_EPISODES:-100}" \
         --checkpoint-every "${CKPT_EVERY:-300000}" --name "$name" ${EXTRA:-}
     fi
     # policy.npz is ~20 MB: only with FETCH_POLICIES=1 (the 64 MiB a call brings back)
     [ -d "runs/$name" ] || return 0  # skipped (deadline): nothing to bring back
     mkdir -p "$OUT/runs/$name"
-    cp runs/"$name"/{progress.csv,config.json,run_args.json} "$OUT/runs/$name/" 2>/dev/null
+    cp runs/"$name"/{progress.csv,config.json} "$OUT/runs/$name/" 2>/dev/null
     [ "${FETCH_POLICIES:-0}" = 1 ] && [ -f "runs/$name/policy.npz" ] && cp "runs/$name/policy.npz" "$OUT/runs/$name/"
     return 0
   }
@@ -100,10 +100,10 @@ eval)
   # a run is evaluated once: its eval.json stays in runs/ on the machine (EVAL_AGAIN=1: evaluate it again)
   todo() { [ -f "$1/policy.npz" ] && { [ "${EVAL_AGAIN:-0}" = 1 ] || [ ! -f "$1/eval.json" ]; }; }
   for phantom in ${PHANTOMS:-arch2 arch1}; do
-    # one batch per distinct env (run_args.json): runs of another preset or budget setting get their own batch
+    # one batch per distinct env (config.json's env): runs of another preset or budget setting get their own batch
     declare -A batch=()
     for d in runs/*_"${phantom}"_bca_s*; do
-      todo "$d" && batch[$(md5sum < "$d/run_args.json" | cut -c1-8)]+="$d "
+      todo "$d" && batch[$(python -c 'import json, sys; from mjxcath.cli.runs import read_run; print(json.dumps(read_run(sys.argv[1]).env_label, sort_keys=True))' "$d" | md5sum | cut -c1-8)]+="$d "
     done
     for h in $(printf '%s\n' "${!batch[@]}" | sort); do
       read -ra srcs <<< "${batch[$h]}"
@@ -115,7 +115,7 @@ eval)
         e="$OUT/eval_${tag}_$n"; [ -f "$e.json" ] || e="$OUT/eval_$tag"  # one policy in the batch: OUT itself
         [ -f "$e.json" ] && cp "$e.json" "$OUT/runs/$n/eval.json" && cp "$e.md" "$OUT/runs/$n/eval.md" && cp "$e.json" "$d/eval.json"
         [ -f "${e}_sampled.json" ] && cp "${e}_sampled.json" "$OUT/runs/$n/eval_sampled.json" && cp "${e}_sampled.md" "$OUT/runs/$n/eval_sampled.md"
-        cp "$d"/{progress.csv,config.json,run_args.json} "$OUT/runs/$n/" 2>/dev/null
+        cp "$d"/{progress.csv,config.json} "$OUT/runs/$n/" 2>/dev/null
       done
     done
   done

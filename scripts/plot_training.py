@@ -3,8 +3,8 @@
     python scripts/plot_training.py results/ddpg_arch1_* results/ppo_arch1_* --out docs/img/curves_arch1.png
 
 Each RUN_DIR needs ``progress.csv`` (``step``, ``train/episode_reward``, ``train/step_reward``,
-``eval/success_rate``), ``config.json``
-(``algo``, ``config.seed``) and ``run_args.json`` (``phantom``, ``env_kw``). Rows of one phantom share a figure
+``eval/success_rate``) and ``config.json`` (``algo``, ``loop.seed``, ``env``; older runs: ``config.seed`` and
+``run_args.json``, read by ``mjxcath.cli.runs.read_run``). Rows of one phantom share a figure
 row; runs with the same algo, phantom, target, env settings and learner config except the seed are one curve:
 the mean over seeds on a common step grid, with a min-max band. Rows without a value (NaN or empty) are skipped;
 a step logged twice (a resumed run) keeps its last row.
@@ -21,6 +21,8 @@ import sys
 from typing import Any
 
 import numpy as np
+
+from mjxcath.cli.runs import read_run
 
 REWARD_KEY = "train/episode_reward"
 #: mean reward of every env step of a log interval (eq. (1): minus the head-target distance in m, +10 at the
@@ -52,21 +54,16 @@ def read_curve(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 def run_info(run_dir: str) -> dict[str, Any]:
     """Algo, phantom, seed and a grouping key (everything but the seed) of a run directory."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = json.load(f)
-    with open(os.path.join(run_dir, "run_args.json")) as f:
-        run_args = json.load(f)
-    learner = dict(cfg.get("config", {}))
-    seed = learner.pop("seed", 0)
-    env_kw = run_args.get("env_kw", {})
-    key = json.dumps(
-        [cfg["algo"], run_args.get("phantom"), run_args.get("target"), env_kw, learner], sort_keys=True
-    )
+    record = read_run(run_dir)
+    loop = dict(record.loop)
+    seed = loop.pop("seed", 0)
+    env = record.env_label
+    key = json.dumps([record.algo, env, record.config, loop], sort_keys=True)
     return {
-        "algo": cfg["algo"],
-        "phantom": run_args.get("phantom", "?"),
+        "algo": record.algo,
+        "phantom": (record.env or {}).get("phantom", record.probe or "?"),
         "seed": seed,
-        "env_kw": env_kw,
+        "env": env,
         "key": key,
     }
 
@@ -106,10 +103,10 @@ def group_label(runs: list[dict[str, Any]], siblings: list[list[dict[str, Any]]]
     same = [g for g in siblings if g[0]["algo"] == algo]
     label = algo.upper()
     if len(same) > 1:
-        keys = sorted({k for g in same for k in g[0]["env_kw"]})
-        diff = [k for k in keys if len({json.dumps(g[0]["env_kw"].get(k)) for g in same}) > 1]
+        keys = sorted({k for g in same for k in g[0]["env"]})
+        diff = [k for k in keys if len({json.dumps(g[0]["env"].get(k)) for g in same}) > 1]
         if diff:
-            label += " (" + ", ".join(f"{k}={runs[0]['env_kw'].get(k, 'default')}" for k in diff) + ")"
+            label += " (" + ", ".join(f"{k}={runs[0]['env'].get(k, 'default')}" for k in diff) + ")"
         else:
             label += f" ({os.path.basename(runs[0]['dir'].rstrip('/'))})"
     n = len(runs)

@@ -14,13 +14,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+from mjxcath.cli.process import set_cpu_xla_flags
 
 
 def main(argv: list[str] | None = None) -> int:

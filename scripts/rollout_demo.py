@@ -6,13 +6,10 @@ python scripts/rollout_demo.py --num-envs 1024 --catheter tiny --impl jax
 
 from __future__ import annotations
 
-import sys as _sys
-
-_sys.path.insert(0, __import__("os").path.dirname(__file__))
 import argparse
 import time
 
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+from mjxcath.cli.process import set_cpu_xla_flags
 
 
 def main() -> None:

@@ -3,9 +3,10 @@
     python scripts/table3.py results/gpu2/runs/* --out results/gpu2/table3
 
 Each RUN_DIR needs ``progress.csv`` (the last row with ``eval/success_rate`` is the run's final evaluation, made by
-the trainer with ``eval_episodes`` deterministic episodes; an ``eval.json`` written by ``scripts/evaluate.py
-RUN_DIR`` takes its place when present), ``config.json`` (``algo``, ``config``) and
-``run_args.json`` (``phantom``, ``sim``). A run with an ``eval_sampled.json`` (``evaluate.py --policy-mode both``:
+the trainer with ``eval_episodes`` deterministic episodes; an ``eval.json`` written by ``mjxcath-eval RUN_DIR``
+takes its place when present) and ``config.json`` (``algo``, ``loop``, ``env``: ``phantom``, ``sim``; older runs:
+``config`` and ``run_args.json``, read by ``mjxcath.cli.runs.read_run``). A run with an ``eval_sampled.json``
+(``mjxcath-eval --policy-mode both``:
 a PPO policy acting with draws from its distribution, as it did in training) adds a row ``PPO+SAMPLED``. Runs
 with the same algo, phantom and preset are one table row; each column is the mean +- std over the row's seeds of
 the per-run value (itself a mean over that run's evaluation episodes); a row of one seed shows instead the std over
@@ -28,6 +29,9 @@ import sys
 from typing import Any
 
 import numpy as np
+
+from mjxcath.cli import runs
+from mjxcath.cli.runs import RunRecord
 
 COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     # (header, progress.csv key, scale, digits)
@@ -103,16 +107,12 @@ def eval_from_json(res: dict[str, Any]) -> tuple[dict[str, float], int]:
     return ev, int(s["episodes"])
 
 
-RunFiles = tuple[dict[str, Any], dict[str, Any], list[dict[str, str]]]
+RunFiles = tuple[RunRecord, list[dict[str, str]]]
 
 
 def read_run_files(run_dir: str) -> RunFiles:
-    """``config.json``, ``run_args.json`` and the rows of ``progress.csv`` of a run directory."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        cfg = json.load(f)
-    with open(os.path.join(run_dir, "run_args.json")) as f:
-        args = json.load(f)
-    return cfg, args, read_progress(os.path.join(run_dir, "progress.csv"))
+    """The run's record (``mjxcath.cli.runs.read_run``) and the rows of its ``progress.csv``."""
+    return runs.read_run(run_dir), read_progress(os.path.join(run_dir, "progress.csv"))
 
 
 def read_run(run_dir: str, sampled: bool = False, files: RunFiles | None = None) -> dict[str, Any]:
@@ -121,24 +121,25 @@ def read_run(run_dir: str, sampled: bool = False, files: RunFiles | None = None)
 
     The evaluation is ``eval.json`` in the run directory when there is one (``scripts/evaluate.py RUN_DIR``,
     e.g. several runs evaluated in one batch after training without evaluation), else the trainer's final
-    evaluation in ``progress.csv`` (also when eval.json's ``run_args`` differ from the run's); training wall-clock
+    evaluation in ``progress.csv`` (also when eval.json's env differs from the run's); training wall-clock
     time and env steps from ``training_end``. ``sampled``: the run's ``eval_sampled.json`` instead (a PPO policy
     acting with draws from its distribution, ``evaluate.py --policy-mode both``), as algo ``<algo>+sampled``; a
     run without one is a ``FileNotFoundError``."""
-    cfg, args, rows = files or read_run_files(run_dir)
-    inner = cfg.get("config", cfg)
+    record, rows = files or read_run_files(run_dir)
+    label = record.env_label
     name = "eval_sampled.json" if sampled else "eval.json"
     eval_json = os.path.join(run_dir, name)
     evaluated = None
     if sampled or os.path.exists(eval_json):
         with open(eval_json) as f:
             evaluated = json.load(f)
-        if evaluated.get("run_args", args) != args:  # e.g. an ad hoc evaluation with another preset
+        made_with = runs.env_of_eval(evaluated)
+        if made_with is not None and made_with != label:  # e.g. an ad hoc evaluation with another preset
             if sampled:
                 raise ValueError(f"{eval_json} was made with other env settings than the run's")
             print(
-                f"{run_dir}: {name} was made with other env settings ({evaluated.get('run_args')}) than the "
-                f"run's ({args}); using the trainer's evaluation",
+                f"{run_dir}: {name} was made with other env settings ({made_with}) than the "
+                f"run's ({label}); using the trainer's evaluation",
                 file=sys.stderr,
             )
             evaluated = None
@@ -146,15 +147,16 @@ def read_run(run_dir: str, sampled: bool = False, files: RunFiles | None = None)
         ev, episodes = eval_from_json(evaluated)
         source = "evaluate.py" + (" (sampled)" if sampled else "")
     else:
-        ev, episodes, source = final_eval(rows), inner.get("eval_episodes"), "trainer"
+        ev, episodes, source = final_eval(rows), record.loop.get("eval_episodes"), "trainer"
     ev.update(training_end(rows))
-    algo = cfg.get("algo", "?")
+    algo = record.algo or "?"
+    env = record.env or {}
     return {
         "run": run_dir,
         "algo": algo + "+sampled" if sampled else algo,
-        "phantom": args.get("phantom", "?"),
-        "sim": args.get("sim") or args.get("env_kw", {}).get("sim") or "default",
-        "seed": inner.get("seed"),
+        "phantom": env.get("phantom", record.probe or "?"),
+        "sim": env.get("sim") or "default",
+        "seed": record.loop.get("seed"),
         "steps": ev.get("step"),
         "eval_episodes": episodes,
         "eval": ev,

@@ -17,6 +17,8 @@ import pytest
 
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
+from mjxcath.cli import evaluate
+from mjxcath.envs import NavConfig
 from mjxcath.eval import (
     Trajectory,
     active_mask,
@@ -29,7 +31,7 @@ from mjxcath.eval import (
 )
 from mjxcath.numpy_policy import NumpyPolicy
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))  # plot_training, table3, ...
 
 DT = 0.012
 SMALL_NET = NetworkConfig(cnn_channels=(4, 4, 4), cnn_dense=8, hidden=(8,))
@@ -166,17 +168,15 @@ def _tiny_run(root, name: str, init_seed: int, steps: int = 6, algo: str = "ddpg
     a policy with an action distribution (output ``[loc, std_raw]``, 2 x 2 wide), as PPO exports it."""
     run = root / name
     run.mkdir(parents=True)
-    env_kw = {"catheter": "tiny", "impl": "jax", "physics": "cathsim_nofluid", "max_episode_steps": steps}
-    env_kw["image_size"] = 64
-    run_args = {
-        "env": "navigate",
-        "phantom": "tube",
-        "target": "branch",
-        "obs_type": "pixels",
-        "env_kw": env_kw,
+    nav = _tiny_nav(max_episode_steps=steps)
+    record = {
+        "algo": algo,
+        "config": {},
+        "loop": {"seed": init_seed},
+        "env": dataclasses.asdict(nav),
+        "probe": None,
     }
-    (run / "run_args.json").write_text(json.dumps(run_args))
-    (run / "config.json").write_text(json.dumps({"algo": algo, "config": {"seed": init_seed}}))
+    (run / "config.json").write_text(json.dumps(record))
     obs = np.zeros((64, 64, 1), np.uint8)
     width = 4 if algo == "ppo" else 2
     params = PolicyNetwork(SMALL_NET, width).init(jax.random.PRNGKey(init_seed), obs[None])
@@ -184,10 +184,14 @@ def _tiny_run(root, name: str, init_seed: int, steps: int = 6, algo: str = "ddpg
     return str(run)
 
 
+def _tiny_nav(**kw: Any) -> NavConfig:
+    """The tiny catheter in the test tube from 64 x 64 pixels, impl="jax"."""
+    base = dict(phantom="tube", target="branch", obs_type="pixels", catheter="tiny", impl="jax")
+    return NavConfig(**{**base, "physics": "cathsim_nofluid", "image_size": 64, **kw})
+
+
 def test_evaluate_script_end_to_end(tmp_path):
     """A random policy on the tiny catheter: every episode runs its 5 steps; JSON, Markdown and pictures."""
-    import evaluate
-
     run = _tiny_run(tmp_path, "run", 1, steps=5)
     out = tmp_path / "eval"
     media = tmp_path / "img" / "tiny"
@@ -201,7 +205,10 @@ def test_evaluate_script_end_to_end(tmp_path):
     d = res["summary"]["final_distance"]["mean"]
     assert -5 * 1.0 < r[0] < 0 and d > 0  # -distance per step
     md = (tmp_path / "eval.md").read_text()
-    assert "| tube | DDPG | 2 |" in md and "python scripts/evaluate.py" in md
+    assert "| tube | DDPG | 2 |" in md and "mjxcath-eval" in md
+    assert (
+        res["env"]["max_episode_steps"] == 5 and res["env_label"]["catheter"] == "tiny"
+    )  # the run's own env
     assert os.path.exists(f"{media}_failure_strip.png") and os.path.exists(f"{media}_failure.gif")
     assert not os.path.exists(f"{media}_success_strip.png")
 
@@ -234,7 +241,8 @@ def test_plot_training_groups_seeds(tmp_path):
     c = _fake_run(tmp_path, "ppo_s0", "ppo", 0, [{"step": 0, "train/episode_reward": -30}])
 
     steps, vals = pt.read_curve(os.path.join(a, "progress.csv"), pt.REWARD_KEY)
-    np.testing.assert_allclose(steps, [0, 20]) and np.testing.assert_allclose(vals, [-10, -4])  # NaN, repeat
+    np.testing.assert_allclose(steps, [0, 20])  # the NaN row dropped, the repeated step's last row kept
+    np.testing.assert_allclose(vals, [-10, -4])
     groups = pt.group_runs([a, b, c])["arch1"]
     assert sorted(len(g) for g in groups.values()) == [1, 2]  # the two DDPG seeds are one curve
     agg = pt.aggregate([pt.read_curve(os.path.join(r, "progress.csv"), pt.REWARD_KEY) for r in (a, b)], num=3)
@@ -276,9 +284,7 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
 
 
 def _batch_of_sources(tmp_path) -> tuple[str, str, str, dict[str, Any]]:
-    """One evaluate.py call over a DDPG-style run and a PPO-style run with ``--policy-mode both``: its outputs."""
-    import evaluate
-
+    """One mjxcath-eval call over a DDPG-style run and a PPO-style run with ``--policy-mode both``: its outputs."""
     a = _tiny_run(tmp_path, "run_a", 1)  # DDPG-style: deterministic only
     b = _tiny_run(tmp_path, "run_b", 7, algo="ppo")
     out = str(tmp_path / "both")
@@ -312,8 +318,6 @@ def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
     sampled copy equals the sampled policy evaluated alone: one noise stream per step, shared by the copies; the
     deterministic actor gets no sampled copy). Three evaluate.py calls: each compiles its own program (~4 min on
     2 CPU cores, hence slow)."""
-    import evaluate
-
     a, b, out, bat = _batch_of_sources(tmp_path)
     assert evaluate.main([a, "--episodes", "2"]) == 0  # default output: RUN/eval.json
     assert evaluate.main([b, "--episodes", "2", "--policy-mode", "sampled"]) == 0  # RUN/eval_sampled.json
@@ -340,12 +344,10 @@ def test_evaluate_several_sources_in_one_batch_equal_separate_runs(tmp_path):
 
 
 def test_evaluate_rejects_sources_of_different_envs(tmp_path):
-    import evaluate
-
     a, b = _tiny_run(tmp_path, "run_a", 1), _tiny_run(tmp_path, "run_b", 2)
-    args = json.load(open(os.path.join(b, "run_args.json")))
-    args["env_kw"]["max_episode_steps"] = 9
-    open(os.path.join(b, "run_args.json"), "w").write(json.dumps(args))
+    record = json.load(open(os.path.join(b, "config.json")))
+    record["env"]["max_episode_steps"] = 9
+    open(os.path.join(b, "config.json"), "w").write(json.dumps(record))
     with pytest.raises(SystemExit, match="must share one env"):
         evaluate.main([a, b, "--episodes", "2"])
     with pytest.raises(SystemExit, match="take one source"):
@@ -354,8 +356,48 @@ def test_evaluate_rejects_sources_of_different_envs(tmp_path):
         evaluate.main([a, a, "--episodes", "2"])
     os.remove(os.path.join(a, "policy.npz"))
     os.makedirs(os.path.join(a, "checkpoints"))
-    with pytest.raises(SystemExit, match="no policy.npz; `python scripts/export_policy.py"):
+    with pytest.raises(SystemExit, match="no policy.npz; `mjxcath-export"):
         evaluate.main([a, "--episodes", "2"])
+
+
+def test_evaluate_takes_the_policys_env_and_checks_it_before_building_one(tmp_path):
+    """A policy.npz records its env (a NavConfig): evaluation uses it, ``--env.<field>`` flags override it; a
+    policy whose observations the env config cannot give is refused from the file alone, and one whose shapes
+    differ from the env's before the rollout."""
+    obs = np.zeros((64, 64, 1), np.uint8)
+    params = PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(0), obs[None])
+    nav = _tiny_nav(max_episode_steps=7)
+    path = str(tmp_path / "policy.npz")
+    export_policy(path, SMALL_NET, params, 2, obs, env=dataclasses.asdict(nav))
+
+    def resolve(*flags: str) -> evaluate.Source:
+        args = evaluate.tyro.cli(evaluate.EvalArgs, args=[path, *flags])
+        return evaluate.resolve(args, path, evaluate.env_overrides([path, *flags], args.env))
+
+    assert resolve().env == nav and resolve().algo == "policy"
+    assert resolve("--env.max-episode-steps", "9").env == dataclasses.replace(nav, max_episode_steps=9)
+    assert (
+        resolve("--env.draw-target").env.draw_target and not resolve("--env.no-draw-target").env.draw_target
+    )
+    with pytest.raises(SystemExit, match="observes 'pixels' but the env config gives obs_type 'state'"):
+        resolve("--env.obs-type", "state")
+    bare = str(tmp_path / "bare.npz")  # no env recorded: the training default
+    export_policy(bare, SMALL_NET, params, 2, obs)
+    args = evaluate.tyro.cli(evaluate.EvalArgs, args=[bare])
+    assert evaluate.resolve(args, bare, {}).env == evaluate.TRAIN_ENV
+    src = resolve()
+
+    class Env32:
+        observation_shape = (32, 32, 1)
+
+    class Env64:
+        observation_shape = (64, 64, 1)
+
+    evaluate.check_obs_shapes(src, Env64())
+    with pytest.raises(SystemExit, match=r"takes observations \{'obs': \(64, 64, 1\)\}, the env gives"):
+        evaluate.check_obs_shapes(src, Env32())
+    with pytest.raises(SystemExit, match="not a readable policy.npz"):
+        evaluate.resolve(args, str(tmp_path / "missing.npz"), {})
 
 
 def test_table3_prefers_the_run_eval_json(tmp_path):

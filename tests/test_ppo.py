@@ -155,11 +155,6 @@ SMALL_LOOP = LoopConfig(
 )
 
 
-def _deterministic_action(nets: Any, normalizer: Any, policy: Any, obs: Any, action_size: int) -> jax.Array:
-    """The mode ``tanh(loc)`` of the policy with its normaliser, through the shared deterministic action."""
-    return deterministic_action(nets.policy_network.apply(normalizer, policy, obs), action_size)
-
-
 def test_rollout_bootstraps_on_final_obs_value() -> None:
     """The value target of a time-out step is V(final_obs), not V(first obs of the next episode)."""
     env = PointProbe(horizon=3)
@@ -296,7 +291,7 @@ def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     params = params._replace(policy=_scale_head(params.policy, 30.0))
     path = _export(str(tmp_path), SMALL, params, env.action_size, learner.example_obs)
     obs = jax.random.normal(jax.random.PRNGKey(4), (64, 2)) * 3.0
-    want = np.asarray(_deterministic_action(nets, params.normalizer, params.policy, obs, env.action_size))
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
     got = NumpyPolicy(path)(np.asarray(obs))
     assert np.abs(want).max() > 0.1 and np.std(want) > 0.05
     # brax's own inference function takes our (normalizer, policy, value) params
@@ -338,14 +333,14 @@ def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None
     example = env.reset(jax.random.PRNGKey(0)).obs
     nets = ppo.make_networks(env.observation_shape, env.action_size, config, example)
     obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 32)).obs
-    want = np.asarray(_deterministic_action(nets, params.normalizer, params.policy, obs, 2))
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
     np.testing.assert_allclose(_policy_action(config, folded, obs, 2), want, atol=1e-5)
     np.testing.assert_allclose(
         NumpyPolicy(str(tmp_path / "policy.npz"))(jax.tree.map(np.asarray, obs)), want, atol=1e-5
     )
     # a larger output layer, so the comparison is not near zero
     params = params._replace(policy=_scale_head(params.policy, 30.0))
-    want = np.asarray(_deterministic_action(nets, params.normalizer, params.policy, obs, 2))
+    want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
     got = NumpyPolicy(_export(str(tmp_path / "x.npz"), config, params, 2, example))
     got = got(jax.tree.map(np.asarray, obs))
     assert got.shape == (32, 2) and np.std(want) > 0.05, want

@@ -79,7 +79,7 @@ def save_config(run_dir: str, config: Any, algo: str, loop: Any = None) -> str:
 STALE_FIELDS = ("num_timesteps", "num_eval_envs")
 
 
-def _split_legacy(data: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+def split_configs(data: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """``(algorithm fields, loop fields)`` of a saved config: its ``config`` and ``loop`` entries, or for a run
     written before they were split, its ``config`` entry divided by the fields of ``LoopConfig``."""
     from mjxcath.algos.config import LoopConfig
@@ -95,7 +95,7 @@ def load_config(run_dir: str, cls: type[T] | None = None) -> tuple[str, T | dict
     """``(algo, config)`` from ``<run_dir>/config.json``: the algorithm's hyper-parameters as ``cls`` if given,
     else a dict."""
     data = _read_json(os.path.join(run_dir, CONFIG_FILE))
-    cfg = _split_legacy(data)[0]
+    cfg = split_configs(data)[0]
     return data["algo"], (config_from_dict(cls, cfg) if cls is not None else cfg)
 
 
@@ -103,7 +103,7 @@ def load_loop_config(run_dir: str) -> Any:
     """The ``LoopConfig`` recorded in ``<run_dir>/config.json``."""
     from mjxcath.algos.config import LoopConfig
 
-    return config_from_dict(LoopConfig, _split_legacy(_read_json(os.path.join(run_dir, CONFIG_FILE)))[1])
+    return config_from_dict(LoopConfig, split_configs(_read_json(os.path.join(run_dir, CONFIG_FILE)))[1])
 
 
 def _leaf_key(i: int) -> str:

@@ -12,6 +12,7 @@ from mjxcath.algos.ppo.losses import Batch, compute_gae, compute_loss, terminati
 from mjxcath.algos.ppo.networks import (
     PPOParams,
     PPOPolicyParams,
+    deterministic_action,
     deterministic_policy_params,
     fold_normalizer,
     init_normalizer,
@@ -46,6 +47,7 @@ __all__ = [
     "TrainState",
     "compute_gae",
     "compute_loss",
+    "deterministic_action",
     "deterministic_policy_params",
     "fold_normalizer",
     "init_normalizer",

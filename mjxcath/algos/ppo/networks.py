@@ -107,6 +107,15 @@ def make_networks(
     )
 
 
+def deterministic_action(
+    networks: brax_ppo_networks.PPONetworks, normalizer: Any, policy_params: Params, obs: Observation
+) -> jax.Array:
+    """The policy's mode ``tanh(loc)`` on observations normalised by ``normalizer``: the shared
+    ``networks.deterministic_action`` of the logits. ``obs (..., *obs_shape) -> (..., action_size)`` in [-1, 1]."""
+    logits = networks.policy_network.apply(normalizer, policy_params, obs)
+    return shared.deterministic_action(logits, networks.parametric_action_distribution.param_size // 2)
+
+
 def fold_normalizer(
     policy_params: Params,
     normalizer: running_statistics.NestedMeanStd,

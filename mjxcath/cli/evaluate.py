@@ -1,0 +1,489 @@
+"""``mjxcath-eval``: evaluate trained policies like the paper's Table III (10 seeded episodes, run in one batch).
+
+    mjxcath-eval runs/ddpg_arch1_s0 --episodes 10 --out results/eval_ddpg_arch1 --media docs/img/ddpg_arch1
+    mjxcath-eval some/policy.npz --env.phantom arch2 --env.sim nofluid_dt12 --env.njmax 2000
+    mjxcath-eval runs/ddpg_arch2_s0 runs/ddpg_arch2_s1 runs/ppo_arch2_s0 --episodes 100
+
+SOURCE: a run directory (its ``policy.npz``; algo and env from its ``config.json``) or a ``policy.npz``. The env
+is the one the policy was trained on, as ``policy.npz`` records it (else the run's ``config.json``; a bare policy
+file without one: the training default, ``mjxcath.cli.train.TRAIN_ENV``); ``--env.<field> VALUE`` flags
+(``NavConfig`` fields) override it. Each policy is loaded and checked (file, observation type) before any env is
+built, and its observation shapes are checked against the env before the rollout.
+Writes ``OUT.json`` (per-episode numbers, summary, command, wall time) and ``OUT.md`` (Table III layout); OUT
+defaults to SOURCE_DIR/eval (``scripts/table3.py`` reads a run's ``eval.json``).
+Several sources of one env are evaluated in one batch of sources x episodes envs, each policy in its own copy of
+the same reset states (a 2000-step evaluation is latency-bound: 3 policies took 173 s on an H100, one 127 s); each
+source gets its own OUT (``--out OUT`` gives ``OUT_<run name>`` each and a combined ``OUT.md``). GPU execution is
+not bitwise reproducible: episodes of one policy can end differently in another batch (docs/RESULTS.md).
+The paper's evaluation acts with the deterministic policy (DDPG's actor, PPO's ``tanh(mean)``). ``--policy-mode
+sampled`` acts with draws from a PPO policy's tanh-Gaussian instead (as it acted while training; DDPG has no
+distribution and is refused); ``--policy-mode both`` adds, for every source with a distribution, a sampled copy
+to the batch beside the deterministic one, written to ``OUT_<name>_sampled`` (one batch, the same reset states).
+With ``--media PREFIX`` it records the agent's pixel observations and writes, for the first successful and the
+first failed episode, ``PREFIX_<success|failure>_strip.png`` (frames with their time), ``PREFIX_<...>.gif`` and,
+when MuJoCo's offscreen renderer works, ``PREFIX_<...>_3d.png`` (an oblique 3-D view of the same episode).
+Metric definitions: ``mjxcath/eval/metrics.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import tyro
+
+from mjxcath.algos.checkpoint import config_from_dict
+from mjxcath.cli import process
+from mjxcath.cli.provenance import commit as git_commit
+from mjxcath.cli.runs import RunRecord, make_env, read_run
+from mjxcath.cli.train import TRAIN_ENV
+from mjxcath.envs import NavConfig
+
+PROG = "mjxcath-eval"
+ARCH_NAMES = {"arch1": "I", "arch2": "II"}
+MODES = {"deterministic": ("deterministic",), "sampled": ("sampled",), "both": ("deterministic", "sampled")}
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalArgs:
+    """Evaluate trained policies like the paper's Table III; see ``mjxcath.cli.evaluate``."""
+
+    source: tyro.conf.Positional[tuple[str, ...]]
+    """Run directories or policy.npz files; several sources of one env are evaluated in one batch (policy k in
+    its own copy of the same --episodes reset states)."""
+    episodes: int = 10
+    """Episodes, run in parallel (paper: 10)."""
+    max_steps: int | None = None
+    """Step limit (default: the env's max_episode_steps)."""
+    seed: int = 0
+    """Seed of the episodes' resets (and of sampled actions)."""
+    policy_mode: Literal["deterministic", "sampled", "both"] = "deterministic"
+    """Deterministic action (paper), samples of a PPO policy's action distribution, or both in one batch (sampled
+    copies only for sources that have a distribution)."""
+    chunk: int = 50
+    """Steps per jitted chunk."""
+    env: NavConfig = TRAIN_ENV
+    """Env overrides: only the ``--env.<field>`` flags given change the policy's own env."""
+    algo: str | None = None
+    """Algo label (default: the run's algo, else 'policy')."""
+    out: str | None = None
+    """Output prefix for .json/.md (default SOURCE_DIR/eval; with several sources OUT_<name> each, and OUT.md
+    with all rows)."""
+    media: str | None = None
+    """Prefix of filmstrip/GIF/3-D pictures (records frames)."""
+    strip_frames: int = 6
+    """Frames per filmstrip."""
+    gif_frames: int = 120
+    """Frames at most in a GIF (subsampled)."""
+    no_3d: bool = False
+    """Skip the MuJoCo 3-D filmstrip."""
+    save_traj: str | None = None
+    """npz of the pictured episodes' frames/qpos/head (re-rendering)."""
+    note: str = ""
+    """Free text written into the Markdown file."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """One evaluated source: its policy file (read and checked), env config, label and run directory."""
+
+    policy: str
+    meta: dict[str, Any]
+    env: NavConfig
+    algo: str
+    run_dir: str | None
+
+
+def env_overrides(argv: Sequence[str], parsed: NavConfig) -> dict[str, Any]:
+    """The NavConfig fields given as ``--env.<field>`` on the command line, with their parsed values."""
+    fields = {f.name for f in dataclasses.fields(NavConfig)}
+    out = {}
+    for tok in argv:
+        if not tok.startswith("--env."):
+            continue
+        name = tok.split("=", 1)[0][len("--env.") :].replace("-", "_")
+        if name not in fields and name.startswith("no_") and name[3:] in fields:
+            name = name[3:]  # a boolean's --env.no-<field>
+        if name in fields:
+            out[name] = getattr(parsed, name)
+    return out
+
+
+def _fail(msg: str) -> SystemExit:
+    return SystemExit(f"{PROG}: {msg}")
+
+
+def resolve(args: EvalArgs, source: str, overrides: dict[str, Any]) -> Source:
+    """A run directory or policy file as a ``Source``: the policy read and checked, its env config resolved."""
+    import mjxcath.eval as et
+
+    run_dir, record = None, None
+    policy = source
+    if os.path.isdir(source):
+        run_dir = source.rstrip("/")
+        policy = os.path.join(run_dir, "policy.npz")
+        if not os.path.exists(policy):
+            hint = (
+                f"`mjxcath-export {run_dir}` writes it from the newest checkpoint"
+                if os.path.isdir(os.path.join(run_dir, "checkpoints"))
+                else "and no checkpoints/ to export it from"
+            )
+            raise _fail(f"{run_dir} has no policy.npz; {hint}")
+        try:
+            record = read_run(run_dir)
+        except FileNotFoundError:
+            record = None
+        if record is not None and record.probe is not None:
+            raise _fail(
+                f"{run_dir} was trained on the {record.probe} probe; evaluation runs the navigation env"
+            )
+    try:
+        meta = et.read_meta(policy)
+    except (ValueError, OSError, KeyError) as exc:
+        raise _fail(f"{policy} is not a readable policy.npz ({exc})") from None
+    recorded = meta.get("env") or (record.env if record is not None else None)
+    try:
+        base = TRAIN_ENV if recorded is None else config_from_dict(NavConfig, recorded)
+        env = dataclasses.replace(base, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise _fail(f"{source}: its env config does not make a NavConfig: {exc}") from None
+    wanted = et.obs_type_of(meta)
+    if env.obs_type != wanted:
+        raise _fail(
+            f"{policy} observes {wanted!r} but the env config gives obs_type {env.obs_type!r}"
+            + (" (--env.obs-type overrides it)" if "obs_type" in overrides else "")
+        )
+    algo = args.algo or (record.algo if record is not None else None) or "policy"
+    return Source(policy, meta, env, algo, run_dir)
+
+
+def check_obs_shapes(src: Source, env: Any) -> None:
+    """Refuse a policy whose exported observation shapes differ from the env's."""
+    spec = {k: tuple(v["shape"]) for k, v in src.meta["obs_spec"].items()}
+    shape = env.observation_shape
+    have = {k: tuple(s) for k, s in shape.items()} if isinstance(shape, dict) else {"obs": tuple(shape)}
+    if spec != have:
+        raise _fail(f"{src.policy} takes observations {spec}, the env gives {have}")
+
+
+def env_label(env: NavConfig) -> dict[str, Any]:
+    """The env settings that tell evaluations apart (``RunRecord.env_label``)."""
+    return RunRecord("", {}, {}, dataclasses.asdict(env), None).env_label
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Evaluate, print the table, write JSON/Markdown (and pictures)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = tyro.cli(EvalArgs, args=argv)
+    process.setup(gl="osmesa")
+
+    import jax
+
+    from mjxcath import eval as et
+
+    overrides = env_overrides(argv, args.env)
+    sources = [resolve(args, src, overrides) for src in args.source]
+    first = sources[0]
+    for other, src in zip(sources[1:], args.source[1:], strict=True):
+        if env_label(other.env) != env_label(first.env):
+            raise _fail(
+                f"sources evaluated together must share one env; {src} has {env_label(other.env)}, "
+                f"{args.source[0]} has {env_label(first.env)}: evaluate them in separate calls"
+            )
+    # one entry per (source, mode) evaluated: the batch holds len(entries) copies of the same reset states
+    entries: list[tuple[int, str]] = []
+    for i, src in enumerate(sources):
+        for mode in MODES[args.policy_mode]:
+            if mode == "sampled" and args.policy_mode == "both" and not et.has_distribution(src.meta):
+                continue  # "both": a deterministic actor (DDPG) is evaluated once
+            entries.append((i, mode))
+    k = len(entries)
+    if k > 1 and (args.media or args.save_traj):
+        raise _fail(
+            "--media / --save-traj take one source and one policy mode (frames of every episode are kept)"
+        )
+    names = [source_label(src, s.run_dir) for src, s in zip(args.source, sources, strict=True)]
+    if len(set(names)) < len(names) and args.out:
+        names = [f"{i}_{lab}" for i, lab in enumerate(names)]
+    suffixes = ["_sampled" if mode == "sampled" else "" for _, mode in entries]
+    labels = [names[i] + suf for (i, _), suf in zip(entries, suffixes, strict=True)]
+    outs = []
+    for (i, _), label, suf in zip(entries, labels, suffixes, strict=True):
+        s = sources[i]
+        own = os.path.join(s.run_dir or os.path.dirname(os.path.abspath(s.policy)), "eval" + suf)
+        outs.append(args.out if k == 1 and args.out else (f"{args.out}_{label}" if args.out else own))
+    if len(set(map(os.path.abspath, outs))) < k:
+        raise _fail(
+            "two sources would write the same output (a source given twice, or two policy files in one "
+            "directory): pass --out PREFIX"
+        )
+    try:  # the policies before the env: a bad file or mode fails in a second, not after the env's compilation
+        loaded = [et.load_policy(sources[i].policy, mode) for i, mode in entries]
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    t_start = time.time()
+    env = make_env(first.env, None, k * args.episodes)
+    for s in sources:
+        check_obs_shapes(s, env)
+    if k == 1:
+        policy_apply, params, _ = loaded[0]
+    else:
+        policy_apply, params = et.combine_policies([(a, p) for a, p, _ in loaded], args.episodes)
+    max_steps = args.max_steps or int(first.env.max_episode_steps)
+    cfg = et.RolloutConfig(
+        num_episodes=args.episodes,
+        max_steps=max_steps,
+        seed=args.seed,
+        chunk=min(args.chunk, max_steps),
+        record_frames=args.media is not None,
+        record_qpos=args.media is not None and not args.no_3d and hasattr(env, "mj_model"),
+        repeats=k,
+    )
+    label = env_label(first.env)
+    print(
+        f"env {label} impl={getattr(env, 'impl', '?')} dt={env.dt}; {k} polic{'y' if k == 1 else 'ies'} "
+        f"({', '.join(labels)}) x {args.episodes} episodes x <= {max_steps} steps, one batch of {cfg.batch}"
+    )
+
+    def progress(steps: int, running: int, elapsed: float) -> None:
+        print(f"  step {steps}/{max_steps}: {running} episodes running, {elapsed:.0f} s", flush=True)
+
+    traj_all = et.rollout(env, policy_apply, params, cfg, progress=progress)
+    wall = time.time() - t_start
+    command = f"{PROG} " + " ".join(shlex.quote(a) for a in argv)
+    arch = ARCH_NAMES.get(first.env.phantom, first.env.phantom)
+    common = {
+        "command": command,
+        "commit": git_commit(),
+        "device": str(jax.devices()[0]),
+        "impl": getattr(env, "impl", None),
+        "env": dataclasses.asdict(first.env),
+        "env_label": label,
+    }
+    rows = []
+    for j, (i, mode) in enumerate(entries):
+        s = sources[i]
+        n = args.episodes
+        traj = traj_all if k == 1 else et.select_episodes(traj_all, j * n, (j + 1) * n)
+        ep = et.episode_metrics(traj, float(env.dt))
+        summary = et.summarize(ep)
+        rows.append((arch, s.algo.upper() + (" (sampled)" if mode == "sampled" else ""), summary))
+        header = {
+            **common,
+            "policy": s.policy,
+            "policy_mode": mode,
+            "algo": s.algo,
+            "dt": float(env.dt),
+            "max_steps": max_steps,
+            "episodes": n,
+            "seed": args.seed,
+            "batch": cfg.batch,
+            "batched_with": [args.source[b] + (" (sampled)" if m == "sampled" else "") for b, m in entries]
+            if k > 1
+            else [],
+            "rollout_wall_s": traj_all.wall_s,
+            "wall_s": wall,
+        }
+        write_result(args, env, traj, ep, summary, et.markdown_table([rows[-1]]), outs[j], header, s.run_dir)
+        print(
+            f"{labels[j]}: success",
+            ep["success"].astype(int).tolist(),
+            "lengths",
+            ep["length"].astype(int).tolist(),
+        )
+    table = et.markdown_table(rows)
+    if k > 1 and args.out:
+        with open(args.out + ".md", "w") as f:
+            body = "\n".join(
+                f"- row {j + 1}: `{args.source[i]}`, {mode} policy" for j, (i, mode) in enumerate(entries)
+            )
+            f.write(f"{table}\n\n{body}\n\nCommand: `{command}`; {wall:.0f} s wall time for the batch.\n")
+    print(table)
+    print(
+        f"evaluated {k} polic{'y' if k == 1 else 'ies'} in {wall:.0f} s ({traj_all.wall_s:.0f} s of rollout, "
+        "compile included)"
+    )
+    return 0
+
+
+def training_eval(run_dir: str | None) -> dict[str, float] | None:
+    """The last ``eval/*`` row of the run's progress.csv (the training-time evaluation), if any."""
+    import csv
+
+    path = None if run_dir is None else os.path.join(run_dir, "progress.csv")
+    if path is None or not os.path.exists(path):
+        return None
+    last = None
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            if row.get("eval/success_rate"):
+                last = row
+    if last is None:
+        return None
+    keys = (
+        "step",
+        "eval/episode_reward",
+        "eval/success_rate",
+        "eval/wall_force",
+        "eval/max_contact_force_max",
+    )
+    return {k: float(last[k]) for k in keys if last.get(k)}
+
+
+def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: EvalArgs) -> list[str]:
+    """Filmstrip PNG, GIF and (if possible) a 3-D filmstrip for one successful and one failed episode."""
+    import numpy as np
+
+    from mjxcath import eval as et
+    from mjxcath.eval.media import write_video
+
+    written: list[str] = []
+    draw_3d = not args.no_3d
+    os.makedirs(os.path.dirname(os.path.abspath(prefix)), exist_ok=True)
+    dt = float(env.dt)
+    for name, i in et.pick_episodes(ep).items():
+        length = int(ep["length"][i])
+        label = f"episode {i} ({name}, {length} steps, {length * dt:.2f} s)"
+        if traj.frames is not None:
+            frames = traj.frames[i, : length + 1]  # reset + every step (terminal: the pre-reset view)
+            idx = et.strip_indices(len(frames), args.strip_frames)
+            written.append(et.save_filmstrip(f"{prefix}_{name}_strip.png", frames[idx], idx * dt, label))
+            gidx = et.strip_indices(len(frames), args.gif_frames)
+            fps = max(1.0, min(25.0, len(gidx) / 6.0))  # ~6 s long
+            written.append(write_video(f"{prefix}_{name}.gif", frames[gidx], fps=fps, scale=2))
+        if traj.qpos is not None and draw_3d:
+            qpos = traj.qpos[
+                i, :length
+            ]  # reset + steps before the terminal one (the terminal state is reset)
+            idx = et.strip_indices(len(qpos), args.strip_frames)
+            model = env.mj_model
+            scene = env.scene
+            # the collision walls stay as the model draws them (hidden); the vessel's visual mesh is translucent
+            rgba = {}
+            for g in range(model.ngeom):
+                if (model.geom(g).name or "").startswith("phantom"):
+                    rgba[g] = (0.85, 0.55, 0.55, 0.3)
+            rgba.update({int(g): (0.1, 0.2, 0.9, 1.0) for g in scene.catheter_geoms})
+            walls = np.asarray(scene.wall_geoms) if len(scene.wall_geoms) else np.arange(model.ngeom)
+            lookat, distance = et.view_of(model, walls, qpos[0], traj.mocap_pos[i])
+            try:
+                imgs = et.render_3d(
+                    model, qpos[idx], traj.mocap_pos[i], lookat=lookat, distance=distance, geom_rgba=rgba
+                )
+            except Exception as exc:  # noqa: BLE001 (no GL context: report, keep the rest)
+                print(f"3-D rendering unavailable ({type(exc).__name__}: {exc}); skipped", file=sys.stderr)
+                draw_3d = False
+                continue
+            written.append(et.save_filmstrip(f"{prefix}_{name}_3d.png", imgs, idx * dt, label + ", 3-D view"))
+    return written
+
+
+def source_label(source: str, run_dir: str | None) -> str:
+    """A short name of a source for output files: the run directory's name, else the policy file's stem."""
+    base = os.path.basename(run_dir) if run_dir else os.path.splitext(os.path.basename(source.rstrip("/")))[0]
+    return base or "policy"
+
+
+def write_result(
+    args: EvalArgs,
+    env: Any,
+    traj: Any,
+    ep: dict[str, Any],
+    summary: dict[str, Any],
+    table: str,
+    out: str,
+    header: dict[str, Any],
+    run_dir: str | None,
+) -> None:
+    """``OUT.json`` (per-episode numbers, summary, command) and ``OUT.md`` (Table III layout) of one source,
+    plus its pictures with ``--media``."""
+    import numpy as np
+
+    from mjxcath import eval as et
+
+    if args.save_traj:
+        picked = et.pick_episodes(ep)
+        arrays = {
+            f"{k}_{n}": v[i]
+            for n, i in picked.items()
+            for k, v in (
+                ("frames", traj.frames),
+                ("qpos", traj.qpos),
+                ("mocap_pos", traj.mocap_pos),
+                ("head", traj.head),
+            )
+            if v is not None
+        }
+        np.savez_compressed(
+            args.save_traj, dt=env.dt, **arrays, **{f"index_{n}": i for n, i in picked.items()}
+        )
+    media = write_media(args.media, env, traj, ep, args) if args.media else []
+    max_steps = header["max_steps"]
+    unfinished = int((ep["ended"] == 0).sum())
+    notes = [
+        f"{header['episodes']} episodes, seeds split from PRNGKey({args.seed}), {header['policy_mode']} policy, "
+        f"at most {max_steps} control steps of {env.dt} s",
+    ]
+    if header["policy_mode"] == "sampled":
+        notes.append(
+            "sampled policy: every step's action is a draw tanh(loc + std N(0, 1)) of the PPO policy's "
+            "distribution, as it acted while training (the paper's evaluation is deterministic)"
+        )
+    if header["batched_with"]:
+        notes.append(
+            f"evaluated in one batch of {header['batch']} envs with {len(header['batched_with'])} policies "
+            f"({', '.join(header['batched_with'])}), each from the same reset states"
+        )
+    if max_steps < int(getattr(getattr(env, "config", None), "max_episode_steps", max_steps)):
+        notes.append(f"--max-steps {max_steps} is SHORTER than the env's episode limit (paper: 2000 steps)")
+    if unfinished:
+        notes.append(f"{unfinished} episode(s) still running at the step limit (counted as failures)")
+    if ep["overflow_steps"].sum() > 0:
+        notes.append(f"contact/constraint capacity overflowed on {int(ep['overflow_steps'].sum())} step(s)")
+    result = {
+        **header,
+        "summary": summary,
+        "per_episode": {k: v.tolist() for k, v in ep.items()},
+        "training_eval": training_eval(run_dir),
+        "media": media,
+        "notes": notes,
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out + ".json", "w") as f:
+        json.dump(et.finite_or_none(result), f, indent=1)
+    md = [
+        f"# Evaluation of `{header['policy']}`",
+        "",
+        table,
+        "",
+        f"Command: `{header['command']}`  ",
+        f"Commit {header['commit']}, device {header['device']}, MJX impl {header['impl']}; wall time "
+        f"{header['wall_s']:.0f} s ({header['rollout_wall_s']:.0f} s of rollout, compile included).",
+        "",
+        *[f"- {n}" for n in notes],
+        "- reward: sum over the episode; mean force: the env's `wall_force` (sum of the catheter-wall contact "
+        "forces, N) averaged over the episode's steps; mean force per contact: wall_force / num_contacts averaged "
+        "over steps with contacts; max force: per-episode maximum of `max_contact_force`; force proxy: CathSim's "
+        "`force_proxy` (episode mean); time: steps x dt over successful episodes; path length: head displacement "
+        "summed over the steps before the terminal one; crossed the wall: episodes whose head left the lumen at "
+        "some step. All mean ± std over episodes.",
+    ]
+    if result["training_eval"]:
+        te = result["training_eval"]
+        md.append(
+            "- training-time evaluation (last eval row of progress.csv, on the training device): "
+            + ", ".join(f"{k} = {v:.4g}" for k, v in te.items())
+        )
+    if args.note:
+        md += ["", args.note]
+    if media:
+        md += ["", "Pictures:", *[f"- `{m}`" for m in media]]
+    with open(out + ".md", "w") as f:
+        f.write("\n".join(md) + "\n")
+    print(f"wrote {out}.json, {out}.md" + (f", {len(media)} pictures" if media else ""))

@@ -1,0 +1,114 @@
+"""Run directories as the entry points write and read them.
+
+Layout of ``runs/<name>/``::
+
+    config.json     # {"algo": "ddpg", "config": {hyper-parameters}, "loop": {LoopConfig},
+                    #  "env": {NavConfig} | null, "probe": "bandit" | null}: the whole config tree of the run
+    checkpoints/    # orbax checkpoints of the full training state (mjxcath.algos.checkpoint)
+    policy.npz      # the deterministic policy (mjxcath.policy_file), with the NavConfig in its meta
+    progress.csv, tb/, eval.json, eval.md
+
+Runs written before the config tree kept the env settings in ``run_args.json`` (``env``, ``phantom``,
+``target``, ``obs_type``, ``env_kw``) and the run settings inside ``config``; ``read_run`` reads both forms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Any
+
+from mjxcath.algos.checkpoint import CONFIG_FILE, split_configs
+from mjxcath.fileio import atomic_open
+
+LEGACY_ENV_FILE = "run_args.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """What a run directory says about its run (plain JSON values; ``env`` is a NavConfig as a dict)."""
+
+    algo: str
+    """Algorithm name (``ddpg``, ``ppo``)."""
+    config: dict[str, Any]
+    """The algorithm's hyper-parameters."""
+    loop: dict[str, Any]
+    """The ``LoopConfig`` fields."""
+    env: dict[str, Any] | None
+    """The navigation env's ``NavConfig`` fields (None for a probe run)."""
+    probe: str | None
+    """The probe env trained on instead of the navigation env, if any."""
+
+    @property
+    def env_label(self) -> dict[str, Any]:
+        """The env settings that tell runs apart (the probe, or the NavConfig without ``num_envs``)."""
+        if self.probe is not None:
+            return {"probe": self.probe}
+        return {k: v for k, v in (self.env or {}).items() if k != "num_envs"}
+
+
+def legacy_env(run_args: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
+    """``(NavConfig fields, probe)`` of an old ``run_args.json`` (its ``env_kw`` were NavConfig fields)."""
+    name = run_args.get("env", "navigate")
+    if name != "navigate":
+        return None, name
+    env = {k: run_args[k] for k in ("phantom", "target", "obs_type") if k in run_args}
+    return {**env, **run_args.get("env_kw", {})}, None
+
+
+def read_run(run_dir: str) -> RunRecord:
+    """The ``RunRecord`` of ``run_dir`` (its ``config.json``; ``run_args.json`` for an older run)."""
+    path = os.path.join(run_dir, CONFIG_FILE)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{run_dir} has no {CONFIG_FILE}: not a run directory")
+    with open(path) as f:
+        data = json.load(f)
+    config, loop = split_configs(data)
+    if "env" in data or "probe" in data:
+        env, probe = data.get("env"), data.get("probe")
+    else:
+        legacy = os.path.join(run_dir, LEGACY_ENV_FILE)
+        env, probe = (None, None)
+        if os.path.exists(legacy):
+            with open(legacy) as f:
+                env, probe = legacy_env(json.load(f))
+    return RunRecord(data["algo"], config, loop, env, probe)
+
+
+def write_run(run_dir: str, record: RunRecord) -> str:
+    """Write ``<run_dir>/config.json`` from ``record`` (atomically); returns its path."""
+    os.makedirs(run_dir, exist_ok=True)
+    path = os.path.join(run_dir, CONFIG_FILE)
+    data = {"algo": record.algo, "config": record.config, "loop": record.loop, "env": record.env}
+    data["probe"] = record.probe
+    with atomic_open(path) as f:
+        json.dump(data, f, indent=2, sort_keys=True)
+    return path
+
+
+def env_of_eval(result: dict[str, Any]) -> dict[str, Any] | None:
+    """The env label (``RunRecord.env_label``) an ``eval.json`` was made with (older ones: ``run_args``)."""
+    if "env_label" in result:
+        return result["env_label"]
+    if "run_args" in result:
+        env, probe = legacy_env(result["run_args"])
+        return RunRecord("", {}, {}, env, probe).env_label
+    return None
+
+
+def make_env(env: Any, probe: str | None, num_envs: int) -> Any:
+    """The env of a run: ``probe`` (``mjxcath.envs.probes``) if given, else the navigation env of ``env`` (a
+    ``NavConfig``) sized for ``num_envs`` parallel copies. A pixel ``imageprobe`` when ``env.obs_type`` is
+    ``pixels``, a ``{"pixels", "state"}`` one when it is ``both``."""
+    if probe is not None:
+        from mjxcath.envs.probes import make_probe
+
+        if probe == "imageprobe":
+            return make_probe(
+                probe, obs_type="dict" if getattr(env, "obs_type", None) == "both" else "pixels"
+            )
+        return make_probe(probe)
+    from mjxcath.envs import CatheterNavigation
+
+    return CatheterNavigation(dataclasses.replace(env, num_envs=num_envs))

@@ -1,0 +1,295 @@
+"""``mjxcath-train``: train DDPG or PPO on the catheter navigation env (or a probe env) with thousands of
+parallel envs.
+
+    mjxcath-train --num-envs 1024 --total-steps 600000 --seed 1                # DDPG (the default subcommand)
+    mjxcath-train ppo --num-envs 1024 --clip-eps 0.1 --env.phantom arch2
+    mjxcath-train --probe pointmass --total-steps 200000 --batch-size 4096
+    mjxcath-train --resume runs/ddpg_arch1_s0 [--total-steps 1200000]
+
+One config tree (``TrainArgs``): the algorithm's hyper-parameters as a subcommand (``ddpg`` | ``ppo``, their
+fields at the top level: ``--gamma 0.98 --actor-network.hidden 512 512``), the env (``--env.phantom arch2
+--env.sim exact``), the run settings (``LoopConfig``, at the top level: ``--num-envs``, ``--total-steps``,
+``--seed``, ``--eval-every``, ...), and the run's own fields. ``mjxcath-train ppo --help`` lists them all.
+
+A run lives in ``runs/<name>/`` (``mjxcath.cli.runs``): ``config.json`` (the whole tree), checkpoints,
+``policy.npz``, ``progress.csv``, ``tb/``. ``--resume RUN_DIR`` continues a run from its newest checkpoint with
+its recorded config, ending with the same parameters as an uninterrupted run; it takes a larger
+``--total-steps`` to extend the run and refuses any other setting. Without an accelerator, a run given neither
+``--num-envs`` nor ``--total-steps`` is a short one (``cpu_default``; a notice says so). Data-parallel training
+on the local devices of one host: ``--num-devices N`` (0 = all) splits the env batch across N devices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from typing import Annotated, Literal
+
+import tyro
+
+from mjxcath.algos.checkpoint import config_from_dict, config_to_dict, latest_checkpoint
+from mjxcath.algos.config import LoopConfig
+from mjxcath.algos.ddpg.config import DDPGConfig
+from mjxcath.algos.ppo.config import PPOConfig
+from mjxcath.cli import process
+from mjxcath.cli.runs import RunRecord, make_env, read_run, write_run
+from mjxcath.envs import NavConfig
+from mjxcath.sim.presets import TRAINING_DEFAULT
+
+#: Subcommand name -> hyper-parameter class (the module ``mjxcath.algos.<name>`` trains it).
+ALGOS: dict[str, type] = {"ddpg": DDPGConfig, "ppo": PPOConfig}
+Probe = Literal["bandit", "pointmass", "imageprobe"]
+AlgoConfig = Annotated[
+    Annotated[DDPGConfig, tyro.conf.subcommand("ddpg")] | Annotated[PPOConfig, tyro.conf.subcommand("ppo")],
+    tyro.conf.arg(name=""),
+]
+#: The env a run trains on by default: the paper's task, from pixels, with the training simulation preset.
+TRAIN_ENV = NavConfig(phantom="arch1", obs_type="pixels", sim=TRAINING_DEFAULT)
+#: Flags ``--resume`` takes besides the run directory.
+RESUME_FLAGS = ("--resume", "--total-steps", "--progress-bar", "--no-progress-bar")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train DDPG or PPO on the catheter navigation env (or a probe env); see ``mjxcath.cli.train``."""
+
+    algo: AlgoConfig = DDPGConfig()
+    """The learner and its hyper-parameters: subcommand ``ddpg`` (default) or ``ppo``."""
+    env: NavConfig = TRAIN_ENV
+    """The navigation env (``--env.phantom arch2``, ``--env.sim exact``); ``num_envs`` is set from the run's."""
+    loop: Annotated[LoopConfig, tyro.conf.OmitArgPrefixes] = LoopConfig()
+    """Run settings: seed, budget, envs, devices, log/eval/checkpoint intervals."""
+    probe: Probe | None = None
+    """Train on a probe env with a known answer (``mjxcath.envs.probes``) instead of the navigation env."""
+    name: str | None = None
+    """Run name (default ``<algo>_<phantom>[_<target>]_s<seed>``, or ``<algo>_<probe>_s<seed>``)."""
+    runs_dir: str = "runs"
+    """Where run directories go."""
+    resume: str | None = None
+    """Continue the run in this directory with its recorded config (only ``--total-steps`` may be given, to
+    extend it)."""
+    overwrite: bool = False
+    """Start a run whose directory exists again from scratch (its files are removed)."""
+    progress_bar: bool = True
+    """Show a progress bar."""
+
+    @property
+    def algo_name(self) -> str:
+        """``ddpg`` or ``ppo``."""
+        return next(name for name, cls in ALGOS.items() if isinstance(self.algo, cls))
+
+    @property
+    def run_name(self) -> str:
+        """The run's name."""
+        if self.name:
+            return self.name
+        where = (
+            [self.probe]
+            if self.probe
+            else [self.env.phantom, *([self.env.target] if self.env.target else [])]
+        )
+        return "_".join([self.algo_name, *where, f"s{self.loop.seed}"])
+
+    @property
+    def run_dir(self) -> str:
+        """The run's directory."""
+        return self.resume.rstrip("/") if self.resume else os.path.join(self.runs_dir, self.run_name)
+
+    def record(self) -> RunRecord:
+        """What ``config.json`` keeps of the run."""
+        env = None if self.probe else config_to_dict(self.env)
+        return RunRecord(
+            self.algo_name, config_to_dict(self.algo), config_to_dict(self.loop), env, self.probe
+        )
+
+
+def parse(argv: Sequence[str]) -> TrainArgs:
+    """``TrainArgs`` from the command line (bad values exit with the field and its valid range named)."""
+    return tyro.cli(TrainArgs, args=list(argv), config=(tyro.conf.CascadeSubcommandArgs,))
+
+
+def _flag(token: str) -> str:
+    """A command-line token's flag name, normalised (``--total_steps=5`` -> ``--total-steps``)."""
+    return token.split("=", 1)[0].replace("_", "-")
+
+
+def given_flags(argv: Sequence[str]) -> set[str]:
+    """The flags written on the command line (values and subcommands left out)."""
+    return {_flag(t) for t in argv if t.startswith("--")}
+
+
+def _resume_extras(argv: Sequence[str]) -> list[str]:
+    """What the command line gives besides ``RESUME_FLAGS``: other flags by name, subcommands as written."""
+    extras, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        name = _flag(tok)
+        if name in ("--resume", "--total-steps"):
+            i += 1 if "=" in tok else 2  # and its value
+            continue
+        if (tok.startswith("-") and tok[1:2].isalpha() or tok.startswith("--")) and name not in RESUME_FLAGS:
+            extras.append(name)
+        elif tok in ALGOS:
+            extras.append(tok)
+        i += 1
+    return extras
+
+
+def resumed(args: TrainArgs, argv: Sequence[str]) -> TrainArgs:
+    """The recorded ``TrainArgs`` of the run in ``args.resume``; a larger ``--total-steps`` extends it."""
+    extras = _resume_extras(argv)
+    if extras:
+        raise SystemExit(
+            f"mjxcath-train: --resume continues {args.resume} with the config it recorded; it takes only "
+            f"--total-steps (to extend the run) and --progress-bar/--no-progress-bar, not {', '.join(extras)}"
+        )
+    run_dir = args.run_dir
+    try:
+        rec = read_run(run_dir)
+        saved = TrainArgs(
+            algo=config_from_dict(ALGOS[rec.algo], rec.config),
+            env=TRAIN_ENV if rec.env is None else config_from_dict(NavConfig, rec.env),
+            loop=config_from_dict(LoopConfig, rec.loop),
+            probe=rec.probe,  # type: ignore[arg-type]
+            name=os.path.basename(run_dir),
+            runs_dir=os.path.dirname(run_dir),
+            resume=run_dir,
+            progress_bar=args.progress_bar,
+        )
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise SystemExit(f"mjxcath-train: cannot resume {run_dir}: {exc}") from None
+    if "--total-steps" in given_flags(argv):
+        if args.loop.total_steps < saved.loop.total_steps:
+            raise SystemExit(
+                f"mjxcath-train: --total-steps {args.loop.total_steps} is below the run's "
+                f"{saved.loop.total_steps}; a resumed run may only be extended"
+            )
+        saved = dataclasses.replace(
+            saved, loop=dataclasses.replace(saved.loop, total_steps=args.loop.total_steps)
+        )
+    return saved
+
+
+CPU_NUM_ENVS = 4
+CPU_TOTAL_STEPS = 512
+CPU_EVAL_EPISODES = 4
+CPU_EVAL_MAX_STEPS = 100
+CPU_BATCH_SIZE = 32
+CPU_UPDATES_PER_ITERATION = 1
+
+
+def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
+    """The run of a machine without an accelerator when the user did not size it: ``CPU_NUM_ENVS`` envs unless
+    ``--num-envs`` is given, and with neither ``--num-envs`` nor ``--total-steps`` a short run of
+    ``CPU_TOTAL_STEPS`` steps (a 2000-step evaluation episode or CNN updates on 1024 images take minutes on a
+    CPU: shorter evaluation, small batches, one DDPG update per iteration, warm-up within the run). Prints a
+    notice of what it changed."""
+    import jax
+
+    if jax.default_backend() != "cpu" or "--num-envs" in given:
+        return args
+    loop = dataclasses.replace(args.loop, num_envs=min(CPU_NUM_ENVS, args.loop.num_envs))
+    algo = args.algo
+    if "--total-steps" not in given:
+        total = CPU_TOTAL_STEPS
+        loop = dataclasses.replace(
+            loop,
+            total_steps=total,
+            log_every=min(loop.log_every, total // 8),
+            eval_episodes=min(loop.eval_episodes, CPU_EVAL_EPISODES),
+            eval_max_steps=min(loop.eval_max_steps, CPU_EVAL_MAX_STEPS),
+        )
+        caps = {
+            "batch_size": CPU_BATCH_SIZE,
+            "updates_per_iteration": CPU_UPDATES_PER_ITERATION,
+            "warmup_steps": total // 4,
+            "learning_starts": total // 4,
+        }
+        names = {f.name for f in dataclasses.fields(algo)}
+        algo = dataclasses.replace(
+            algo, **{k: min(getattr(algo, k), v) for k, v in caps.items() if k in names}
+        )
+    print(
+        f"notice: no accelerator found: --num-envs {loop.num_envs} --total-steps {loop.total_steps}"
+        + (
+            ""
+            if "--total-steps" in given
+            else f" (a short run: {loop.eval_episodes} evaluation episodes of <= {loop.eval_max_steps} steps, "
+            f"batches <= {CPU_BATCH_SIZE}, <= {CPU_UPDATES_PER_ITERATION} DDPG update per iteration)"
+        )
+        + "; pass --num-envs / --total-steps to choose"
+    )
+    return dataclasses.replace(args, algo=algo, loop=loop)
+
+
+def _exists(run_dir: str) -> bool:
+    return os.path.isdir(run_dir) and bool(os.listdir(run_dir))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse the config tree, build the envs, train (or resume), export ``policy.npz``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    process.setup(gl="egl")
+    args = parse(argv)
+    if args.resume:
+        args = resumed(args, argv)
+    else:
+        args = cpu_default(args, given_flags(argv))
+        if _exists(args.run_dir) and not args.overwrite:
+            raise SystemExit(
+                f"mjxcath-train: {args.run_dir} exists: --resume {args.run_dir} continues that run, --overwrite "
+                "starts it again from scratch, --name gives this one another name"
+            )
+    try:
+        args.algo.check_loop(args.loop)
+    except ValueError as exc:
+        raise SystemExit(f"mjxcath-train: {exc}") from None
+
+    import jax
+
+    from mjxcath.algos import get_algo
+    from mjxcath.algos.logging import make_progress_fn
+
+    # the envs first: nothing is written before the config and the env are known to work
+    n_eval = args.loop.eval_episodes
+    try:
+        env = make_env(args.env, args.probe, args.loop.num_envs)
+        eval_env = (
+            make_env(args.env, args.probe, n_eval) if n_eval > 0 else None
+        )  # 0: no evaluation in training
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SystemExit(f"mjxcath-train: cannot build the env: {type(exc).__name__}: {exc}") from None
+    run_dir = args.run_dir
+    if not args.resume and os.path.isdir(run_dir):
+        shutil.rmtree(run_dir)  # empty, or --overwrite
+    write_run(run_dir, args.record())
+    start = (latest_checkpoint(run_dir) or 0) if args.resume else 0
+    where = args.probe or json.dumps({k: getattr(args.env, k) for k in ("phantom", "target", "sim")})
+    print(
+        ("resuming " if args.resume else "")
+        + f"{run_dir}: {args.algo_name} on {where}, {args.loop.num_envs} envs, {args.loop.total_steps} env steps"
+        + (f" from step {start}" if start else "")
+        + f", backend {jax.default_backend()}"
+    )
+    progress = make_progress_fn(
+        run_dir, args.loop.total_steps, initial_step=start, progress_bar=args.progress_bar
+    )
+    try:
+        _, metrics = get_algo(args.algo_name).train(
+            env,
+            args.algo,
+            args.loop,
+            run_dir=run_dir,
+            progress_fn=progress,
+            eval_env=eval_env,
+            resume=bool(args.resume),
+        )
+    finally:
+        progress.close()
+    shown = {k: round(v, 4) for k, v in metrics.items() if k.startswith("eval/") and not k.endswith("_std")}
+    print(f"done: {run_dir}\n{json.dumps(shown, indent=1)}")
+    return 0

@@ -1,0 +1,194 @@
+"""The command line (``mjxcath.cli``): the config tree's parse, run directories (refusing an existing run, resume
+and its extension), validation before anything is written, the CPU default run, export, and the scripts that wrap
+the entry points."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from mjxcath.algos.checkpoint import latest_checkpoint
+from mjxcath.algos.ddpg import DDPGConfig
+from mjxcath.algos.ppo import PPOConfig
+from mjxcath.cli import export, train
+from mjxcath.cli.runs import read_run
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# ---- parsing ----
+
+
+def test_the_config_tree_parses() -> None:
+    a = train.parse(["--num-envs", "8"])
+    assert isinstance(a.algo, DDPGConfig) and a.algo == DDPGConfig() and a.loop.num_envs == 8
+    assert a.env == train.TRAIN_ENV and a.probe is None and a.run_dir == os.path.join("runs", "ddpg_arch1_s0")
+    b = train.parse(["ppo", "--num-envs", "8", "--clip-eps", "0.1"])
+    assert isinstance(b.algo, PPOConfig) and b.algo.clipping_epsilon == 0.1 and b.loop.num_envs == 8
+    c = train.parse(["--num-envs", "8", "ppo", "--env.phantom", "arch2"])
+    assert isinstance(c.algo, PPOConfig) and c.loop.num_envs == 8 and c.env.phantom == "arch2"
+    d = train.parse(
+        ["--total-steps", "600000", "--seed", "1", "--gamma", "0.5", "--actor-network.hidden", "8", "8"]
+    )
+    assert (d.loop.total_steps, d.loop.seed, d.algo.gamma, d.algo.actor_network.hidden) == (
+        600000,
+        1,
+        0.5,
+        (8, 8),
+    )
+    e = train.parse(["--probe", "bandit", "--name", "x", "--runs-dir", "r", "--no-progress-bar"])
+    assert e.probe == "bandit" and e.run_dir == os.path.join("r", "x") and not e.progress_bar
+
+
+def test_bad_values_are_refused_with_the_field_and_its_range(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        train.parse(["--total-steps", "-5"])
+    assert exc.value.code == 2
+    err = capsys.readouterr()
+    assert "LoopConfig.total_steps must be >= 1, got -5" in err.out + err.err
+    with pytest.raises(SystemExit):
+        train.parse(["ppo", "--gae-lambda", "2"])
+    err = capsys.readouterr()
+    assert "PPOConfig.gae_lambda must be in [0, 1], got 2.0" in err.out + err.err
+
+
+# ---- runs ----
+
+#: A DDPG run on the bandit probe that takes seconds (4 envs on CPU: the default without --num-envs).
+BANDIT = [
+    "--probe", "bandit", "--total-steps", "64", "--no-progress-bar", "--updates-per-iteration", "1",
+    "--log-every", "16", "--checkpoint-every", "32", "--warmup-steps", "16", "--learning-starts", "16",
+    "--batch-size", "16", "--replay-size", "256", "--gamma", "0", "--eval-max-steps", "1",
+    "--actor-network.hidden", "8", "8", "--actor-preact-penalty", "0.01",
+]  # fmt: skip
+
+
+def test_train_resume_extend_and_export(tmp_path: os.PathLike) -> None:
+    runs = str(tmp_path)
+    assert train.main([*BANDIT, "--runs-dir", runs, "--name", "b"]) == 0
+    run = os.path.join(runs, "b")
+    saved = json.load(open(os.path.join(run, "config.json")))
+    assert saved["algo"] == "ddpg" and saved["probe"] == "bandit" and saved["env"] is None
+    assert (
+        saved["config"]["actor_network"]["hidden"] == [8, 8]
+        and saved["config"]["actor_preact_penalty"] == 0.01
+    )
+    assert saved["loop"]["total_steps"] == 64 and saved["loop"]["log_every"] == 16
+    if jax.default_backend() == "cpu":
+        assert saved["loop"]["num_envs"] == train.CPU_NUM_ENVS
+    assert latest_checkpoint(run) == 64
+    # the saturation diagnostics reach progress.csv: finite in the last training row (updates ran), a share in [0, 1]
+    with open(os.path.join(run, "progress.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["step"]) for r in rows] == [16.0, 32.0, 48.0, 64.0]
+    assert float(rows[-1]["train/updates"]) > 0 and np.isfinite(float(rows[-1]["train/preact_abs"]))
+    assert 0.0 <= float(rows[-1]["train/saturated"]) <= 1.0 and rows[-1]["eval/episode_reward"]
+    for name in ("progress.csv", "policy.npz", "config.json", "tb"):
+        assert os.path.exists(os.path.join(run, name)), name
+
+    # the name is taken: refused, naming the way to continue it and the way to start it again
+    with pytest.raises(SystemExit, match=r"--resume .*b continues that run, --overwrite starts it again"):
+        train.main([*BANDIT, "--runs-dir", runs, "--name", "b"])
+    # --resume takes the run's own config: any other setting is refused by name, a smaller budget too
+    with pytest.raises(SystemExit, match=r"not --seed, --gamma"):
+        train.main(["--resume", run, "--seed", "3", "--gamma", "0.5"])
+    with pytest.raises(SystemExit, match="not ppo"):
+        train.main(["--resume", run, "ppo"])
+    with pytest.raises(SystemExit, match="--total-steps 32 is below the run's 64"):
+        train.main(["--resume", run, "--total-steps", "32"])
+    assert train.main(["--resume", run, "--no-progress-bar"]) == 0  # already complete: nothing to do
+    assert read_run(run).loop["total_steps"] == 64
+    # a larger --total-steps extends it from its last checkpoint
+    assert train.main(["--resume", run, "--total-steps", "96", "--no-progress-bar"]) == 0
+    assert latest_checkpoint(run) == 96 and read_run(run).loop["total_steps"] == 96
+    with open(os.path.join(run, "progress.csv")) as f:
+        assert [float(r["step"]) for r in csv.DictReader(f)] == [16.0, 32.0, 48.0, 64.0, 80.0, 96.0]
+
+    assert export.main([run, "--out", os.path.join(runs, "p.npz"), "--check"]) == 0
+    np.testing.assert_array_equal(
+        np.load(os.path.join(runs, "p.npz"))["p/head/kernel"],
+        np.load(os.path.join(run, "policy.npz"))["p/head/kernel"],
+    )
+    # --overwrite starts it again
+    assert train.main([*BANDIT, "--runs-dir", runs, "--name", "b", "--overwrite"]) == 0
+    assert latest_checkpoint(run) == 64 and read_run(run).loop["total_steps"] == 64
+
+
+def test_nothing_is_written_before_the_config_and_env_are_valid(tmp_path: os.PathLike) -> None:
+    runs = str(tmp_path)
+    with pytest.raises(
+        SystemExit, match="num_envs \\* unroll_length = 6 \\* 32 is not divisible by num_minibatches = 5"
+    ):
+        train.main(
+            ["ppo", "--probe", "bandit", "--num-envs", "6", "--num-minibatches", "5", "--runs-dir", runs]
+        )
+    with pytest.raises(SystemExit, match="cannot build the env: ValueError: unknown phantom 'nowhere'"):
+        train.main(["--env.phantom", "nowhere", "--runs-dir", runs, "--name", "n"])
+    assert os.listdir(runs) == []
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU default applies without an accelerator")
+def test_cpu_default_run_is_short(capsys: pytest.CaptureFixture) -> None:
+    """Without --num-envs / --total-steps a CPU run is short (a notice says so); the GPU defaults stay."""
+    args = train.TrainArgs()
+    assert args.algo.updates_per_iteration == 8 and args.loop.num_envs == 1024
+    short = train.cpu_default(args, set())
+    assert (short.loop.num_envs, short.loop.total_steps) == (train.CPU_NUM_ENVS, train.CPU_TOTAL_STEPS)
+    assert short.algo.updates_per_iteration == train.CPU_UPDATES_PER_ITERATION == 1
+    assert (
+        short.algo.batch_size == train.CPU_BATCH_SIZE
+        and short.algo.warmup_steps <= train.CPU_TOTAL_STEPS // 4
+    )
+    assert (
+        short.loop.eval_max_steps == train.CPU_EVAL_MAX_STEPS
+        and short.loop.log_every == train.CPU_TOTAL_STEPS // 8
+    )
+    assert "notice: no accelerator found" in capsys.readouterr().out
+    sized = train.cpu_default(args, {"--total-steps"})  # only the env count shrinks
+    assert (
+        sized.loop.num_envs == train.CPU_NUM_ENVS
+        and sized.algo == args.algo
+        and sized.loop.total_steps == 600_000
+    )
+    assert train.cpu_default(args, {"--num-envs"}) == args
+    ppo = train.cpu_default(train.parse(["ppo"]), set())
+    ppo.algo.check_loop(ppo.loop)  # PPO's minibatches still split the short run's iterations
+
+
+# ---- scripts ----
+
+
+def test_scripts_wrap_the_entry_points_and_import_no_script() -> None:
+    """``python scripts/train_mjx.py`` is ``mjxcath-train`` (and likewise eval/export); no script reaches into
+    another through ``sys.path`` (bench_env.py and profile_step.py still import their helpers, kept as shims)."""
+    for script, module in (("train_mjx", "train"), ("evaluate", "evaluate"), ("export_policy", "export")):
+        text = open(os.path.join(ROOT, "scripts", f"{script}.py")).read()
+        assert f"from mjxcath.cli.{module} import main" in text and "raise SystemExit(main())" in text
+    for name in sorted(os.listdir(os.path.join(ROOT, "scripts"))):
+        if name.endswith(".py") and name not in ("bench_env.py", "profile_step.py"):
+            assert "sys.path.insert" not in open(os.path.join(ROOT, "scripts", name)).read(), name
+    proc = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "scripts", "train_mjx.py"), "ppo", "--help"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")},
+        timeout=300,
+    )
+    assert proc.returncode == 0 and "--clip-eps" in proc.stdout and "--num-envs" in proc.stdout, proc.stderr
+
+
+def test_pyproject_declares_the_entry_points() -> None:
+    text = open(os.path.join(ROOT, "pyproject.toml")).read()
+    for line in (
+        'mjxcath-train = "mjxcath.cli.train:main"',
+        'mjxcath-eval = "mjxcath.cli.evaluate:main"',
+        'mjxcath-export = "mjxcath.cli.export:main"',
+        'mjxcath-bench = "mjxcath.cli.bench:main"',
+    ):
+        assert line in text, line
