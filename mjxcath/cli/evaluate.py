@@ -34,7 +34,7 @@ import shlex
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -54,7 +54,7 @@ MODES = {"deterministic": ("deterministic",), "sampled": ("sampled",), "both": (
 class EvalArgs:
     """Evaluate trained policies like the paper's Table III; see ``mjxcath.cli.evaluate``."""
 
-    source: tyro.conf.Positional[tuple[str, ...]]
+    source: Annotated[tyro.conf.Positional[tuple[str, ...]], tyro.conf.arg(metavar="SOURCE")]
     """Run directories or policy.npz files; several sources of one env are evaluated in one batch (policy k in
     its own copy of the same --episodes reset states)."""
     episodes: int = 10
@@ -187,6 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from mjxcath import eval as et
 
+    if not args.source:
+        raise _fail("give one or more run directories or policy.npz files")
     overrides = env_overrides(argv, args.env)
     sources = [resolve(args, src, overrides) for src in args.source]
     first = sources[0]

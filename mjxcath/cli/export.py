@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from collections.abc import Sequence
+from typing import Annotated
 
 import tyro
 
@@ -27,7 +28,7 @@ from mjxcath.envs import NavConfig
 class ExportArgs:
     """Export the deterministic policy of a training run to policy.npz; see ``mjxcath.cli.export``."""
 
-    run_dir: tyro.conf.Positional[str]
+    run_dir: Annotated[tyro.conf.Positional[str], tyro.conf.arg(metavar="RUN_DIR")]
     """The run directory."""
     step: int | None = None
     """Checkpoint step (default: newest)."""
