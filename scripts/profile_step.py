@@ -28,9 +28,6 @@ env, capacity overflow, the MJX-level jitted ``vmap(env.step)`` time per control
 
 from __future__ import annotations
 
-import sys as _sys
-
-_sys.path.insert(0, __import__("os").path.dirname(__file__))
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import dataclasses  # noqa: E402
@@ -42,8 +39,8 @@ import time  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
 from typing import Any  # noqa: E402
 
-from _provenance import commit as provenance_commit  # noqa: E402
-from _xla_env import set_cpu_xla_flags  # noqa: E402
+from mjxcath.cli.process import set_cpu_xla_flags  # noqa: E402
+from mjxcath.provenance import commit as provenance_commit  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
