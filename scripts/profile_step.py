@@ -35,6 +35,7 @@ import json  # noqa: E402
 import os  # noqa: E402
 import platform  # noqa: E402
 import shlex  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
 from typing import Any  # noqa: E402
@@ -678,7 +679,7 @@ def main(argv: list[str] | None = None) -> None:
         "date": time.strftime("%Y-%m-%d"),
         "device": _machine(),
         "commit": _commit(),
-        "command": "python " + " ".join(shlex.quote(x) for x in ([_sys.argv[0]] + (argv or _sys.argv[1:]))),
+        "command": "python " + " ".join(shlex.quote(x) for x in ([sys.argv[0]] + (argv or sys.argv[1:]))),
         "versions": _versions(),
         "note": "times exclude compilation; ms per batched step over all envs",
     }
@@ -698,7 +699,7 @@ def main(argv: list[str] | None = None) -> None:
                 f.write(md)
     print(md, flush=True)
     if any(r["overflow"] for r in results):
-        print("WARNING: contact/constraint capacity overflowed in a profiled step", file=_sys.stderr)
+        print("WARNING: contact/constraint capacity overflowed in a profiled step", file=sys.stderr)
 
 
 def _versions() -> str:
