@@ -18,6 +18,8 @@ import numpy as np
 
 from mjxcath.policy_file import read_policy
 
+LAYER_NORM_EPS = 1e-6  # flax LayerNorm's epsilon as mjxcath.algos.networks uses it
+
 _ACTS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,
@@ -51,7 +53,13 @@ class NumpyPolicy:
 
     def _mlp(self, name: str, x: np.ndarray, n: int) -> np.ndarray:
         for i in range(n):
-            x = self._act(self._dense(f"{name}/dense_{i}", x))
+            x = self._dense(f"{name}/dense_{i}", x)
+            if self.net.get("layer_norm"):
+                mean = x.mean(axis=-1, keepdims=True)
+                var = ((x - mean) ** 2).mean(axis=-1, keepdims=True)
+                x = (x - mean) / np.sqrt(var + LAYER_NORM_EPS)
+                x = x * self.params[f"{name}/ln_{i}/scale"] + self.params[f"{name}/ln_{i}/bias"]
+            x = self._act(x)
         return x
 
     def _cnn(self, name: str, image: np.ndarray) -> np.ndarray:

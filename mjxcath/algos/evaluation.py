@@ -25,19 +25,32 @@ PolicyApply = Callable[[PyTree, PyTree], jax.Array]
 
 
 def make_evaluator(
-    env: Env, policy_apply: PolicyApply, num_episodes: int, max_steps: int
-) -> Callable[[PyTree, jax.Array], dict[str, jax.Array]]:
-    """A jitted ``evaluate(params, rng) -> metrics`` running ``num_episodes`` parallel episodes for at most
-    ``max_steps`` steps each (an episode still running then counts with its length so far)."""
+    env: Env,
+    policy_apply: PolicyApply,
+    num_episodes: int,
+    max_steps: int,
+    gamma: float | None = None,
+    value_fn: Callable[[PyTree], jax.Array] | None = None,
+) -> Callable[..., dict[str, jax.Array]]:
+    """A jitted ``evaluate(params, rng, value_params=None) -> metrics`` running ``num_episodes`` parallel
+    episodes for at most ``max_steps`` steps each (an episode still running then counts with its length so far).
 
-    def evaluate(params: PyTree, rng: jax.Array) -> dict[str, jax.Array]:
+    With ``gamma``: also ``eval/discounted_return``, the mean discounted return (the training reward) from the
+    reset states; with ``value_fn(value_params, obs (E, ...)) -> (E,)`` too (the learner's value of its policy
+    at those states): ``eval/value_reset`` (its mean) and ``eval/critic_calibration`` = ``(mean value - mean return) / |mean
+    return|`` (the critic-calibration check).
+    """
+
+    def evaluate(params: PyTree, rng: jax.Array, value_params: PyTree = None) -> dict[str, jax.Array]:
         state = batched_reset(env, rng, num_episodes)
+        obs0 = state.obs
         e = num_episodes
         keys = sorted(state.metrics)
         z = jnp.zeros((e,), jnp.float32)
         acc0 = {
             "active": jnp.ones((e,), jnp.float32),
             "reward": z,
+            "discounted": z,
             "length": z,
             "sum": {k: z for k in keys},
             "max": {k: jnp.full((e,), -jnp.inf) for k in keys},
@@ -54,6 +67,7 @@ def make_evaluator(
             acc = {
                 "active": a * (1.0 - nxt.done),
                 "reward": acc["reward"] + a * nxt.reward,
+                "discounted": acc["discounted"] + a * nxt.reward * (1.0 if gamma is None else gamma) ** t,
                 "length": acc["length"] + a,
                 "sum": {k: acc["sum"][k] + a * nxt.metrics[k] for k in keys},
                 "max": {
@@ -79,6 +93,13 @@ def make_evaluator(
             out[f"eval/{k}_std"] = mean_k.std()
             out[f"eval/{k}_max"] = acc["max"][k].mean()
             out[f"eval/{k}_max_std"] = acc["max"][k].std()
+        if gamma is not None:
+            ret = acc["discounted"]
+            out["eval/discounted_return"] = ret.mean()
+            if value_fn is not None:
+                v = value_fn(value_params, obs0)
+                out["eval/value_reset"] = v.mean()
+                out["eval/critic_calibration"] = (v.mean() - ret.mean()) / jnp.maximum(jnp.abs(ret.mean()), 1e-6)
         if "success" in acc["max"]:
             succ = (acc["max"]["success"] > 0.5).astype(jnp.float32)
             out["eval/success_rate"] = succ.mean()

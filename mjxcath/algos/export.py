@@ -48,6 +48,8 @@ def export_policy(
     Returns:
       the path written.
     """
+    if network.obs_keys and isinstance(example_obs, dict):  # the policy reads only these keys
+        example_obs = {k: example_obs[k] for k in network.obs_keys}
     spec, is_dict = obs_spec_of(example_obs)
     meta = {
         "network": dataclasses.asdict(network),

@@ -254,9 +254,19 @@ def train(
     jit_kw = {} if out_shardings is None else {"out_shardings": out_shardings}
     chunk_fn = jax.jit(learner.train_chunk, donate_argnums=0, **jit_kw)
     evaluator = None
+    value = getattr(
+        learner, "value", None
+    )  # optional: the learner's value of its policy (critic calibration)
     if loop.eval_episodes > 0:
         apply = make_policy_apply(learner.policy_network, learner.policy_output_size, learner.env.action_size)
-        evaluator = make_evaluator(eval_env or learner.env, apply, loop.eval_episodes, loop.eval_max_steps)
+        evaluator = make_evaluator(
+            eval_env or learner.env,
+            apply,
+            loop.eval_episodes,
+            loop.eval_max_steps,
+            gamma=getattr(learner, "discount", None),
+            value_fn=value,
+        )
     eval_key = jax.random.PRNGKey(loop.seed + 1)  # evaluation never draws from the training rng
     it = start = int(ts.iteration)
     metrics: dict[str, float] = {}
@@ -267,7 +277,8 @@ def train(
             report = to_floats(m)
             if evaluator is not None and end.evaluate:
                 params = learner.policy_params(ts)
-                report |= to_floats(evaluator(params, jax.random.fold_in(eval_key, end.env_steps)))
+                key = jax.random.fold_in(eval_key, end.env_steps)
+                report |= to_floats(evaluator(params, key, ts if value is not None else None))
             metrics.update(report)
             if progress_fn is not None:
                 progress_fn(end.env_steps, report)

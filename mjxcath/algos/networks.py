@@ -6,9 +6,12 @@ Observation dispatch (per pytree leaf, decided by dtype):
   * float leaf of shape ``(..., D)``: a state vector -> MLP ``state_hidden`` (identity when empty).
   * dict: every key is encoded as above (sorted key order) and the features are concatenated.
 
+``NetworkConfig.obs_keys`` restricts a network to some keys of a dict observation (an actor on the pixels and
+proprioception, a critic on the privileged state: the asymmetric actor-critic).
+
 Any number of leading batch dimensions is accepted. Parameter names are fixed (``encoder/cnn_<key>/conv_<i>``,
-``encoder/cnn_<key>/dense``, ``encoder/mlp_<key>/dense_<i>``, ``torso/dense_<i>``, ``head``) so that
-``mjxcath.numpy_policy.NumpyPolicy`` can recompute a ``PolicyNetwork`` with numpy only.
+``encoder/cnn_<key>/dense``, ``encoder/mlp_<key>/dense_<i>``, ``torso/dense_<i>``, ``torso/ln_<i>``, ``head``)
+so that ``mjxcath.numpy_policy.NumpyPolicy`` can recompute a ``PolicyNetwork`` with numpy only.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ Obs = jax.Array | dict[str, jax.Array]
 
 #: Key used for a non-dict observation inside the encoder (param names ``cnn_obs`` / ``mlp_obs``).
 SINGLE_KEY = "obs"
+
+#: LayerNorm's epsilon (the NumPy runtime uses the same).
+LAYER_NORM_EPS = 1e-6
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "relu": nn.relu,
@@ -54,6 +60,11 @@ class NetworkConfig:
     """Activation of the MLP layers: relu | tanh | elu | silu (the CNN always uses ReLU)."""
     head_init_scale: float = 0.01
     """Variance-scaling factor of the output layer's initialiser (small = near-zero initial outputs)."""
+    layer_norm: bool = False
+    """LayerNorm after every hidden dense layer of the MLPs, before the activation (keeps critics from
+    exploding at high replay ratios)."""
+    obs_keys: tuple[str, ...] = ()
+    """Keys of a dict observation this network reads (sorted order); () = all."""
 
     def __post_init__(self) -> None:
         if not len(self.cnn_channels) == len(self.cnn_kernels) == len(self.cnn_strides):
@@ -62,10 +73,14 @@ class NetworkConfig:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
 
 
-def obs_leaves(obs: Obs) -> dict[str, jax.Array]:
-    """The observation as a ``{key: array}`` dict (a single array becomes ``{"obs": array}``)."""
+def obs_leaves(obs: Obs, keys: Sequence[str] = ()) -> dict[str, jax.Array]:
+    """The observation as a ``{key: array}`` dict (a single array becomes ``{"obs": array}``), restricted to
+    ``keys`` of a dict observation when given."""
     if isinstance(obs, dict):
-        return {k: obs[k] for k in sorted(obs)}
+        missing = sorted(set(keys) - set(obs))
+        if missing:
+            raise KeyError(f"observation has no keys {missing}; it has {sorted(obs)}")
+        return {k: obs[k] for k in sorted(keys or obs)}
     return {SINGLE_KEY: obs}
 
 
@@ -75,16 +90,21 @@ def is_image(x: Any) -> bool:
 
 
 class MLP(nn.Module):
-    """Dense layers ``dense_<i>``, each followed by the activation. ``(..., D) -> (..., sizes[-1])``."""
+    """Dense layers ``dense_<i>`` (each optionally followed by LayerNorm ``ln_<i>``), then the activation.
+    ``(..., D) -> (..., sizes[-1])``."""
 
     sizes: Sequence[int]
     activation: str = "relu"
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
         for i, size in enumerate(self.sizes):
-            x = act(nn.Dense(size, name=f"dense_{i}")(x))
+            x = nn.Dense(size, name=f"dense_{i}")(x)
+            if self.layer_norm:
+                x = nn.LayerNorm(epsilon=LAYER_NORM_EPS, name=f"ln_{i}")(x)
+            x = act(x)
         return x
 
 
@@ -115,7 +135,7 @@ class ObsEncoder(nn.Module):
         cfg = self.config
         feats = []
         batch_shape: tuple[int, ...] | None = None
-        for key, x in obs_leaves(obs).items():
+        for key, x in obs_leaves(obs, cfg.obs_keys).items():
             if is_image(x):
                 lead = x.shape[:-3]
                 flat = x.reshape((-1, *x.shape[-3:]))
@@ -127,7 +147,7 @@ class ObsEncoder(nn.Module):
                 lead = x.shape[:-1]
                 f = x.astype(jnp.float32)
                 if cfg.state_hidden:
-                    f = MLP(cfg.state_hidden, cfg.activation, name=f"mlp_{key}")(f)
+                    f = MLP(cfg.state_hidden, cfg.activation, cfg.layer_norm, name=f"mlp_{key}")(f)
             if batch_shape is None:
                 batch_shape = lead
             elif lead != batch_shape:
@@ -153,7 +173,7 @@ class PolicyNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs: Obs) -> jax.Array:
         x = ObsEncoder(self.config, name="encoder")(obs)
-        x = MLP(self.config.hidden, self.config.activation, name="torso")(x)
+        x = MLP(self.config.hidden, self.config.activation, self.config.layer_norm, name="torso")(x)
         return nn.Dense(self.output_size, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)
 
 
@@ -166,8 +186,22 @@ class QNetwork(nn.Module):
     def __call__(self, obs: Obs, action: jax.Array) -> jax.Array:
         x = ObsEncoder(self.config, name="encoder")(obs)
         x = jnp.concatenate([x, action.astype(jnp.float32)], axis=-1)
-        x = MLP(self.config.hidden, self.config.activation, name="torso")(x)
+        x = MLP(self.config.hidden, self.config.activation, self.config.layer_norm, name="torso")(x)
         return nn.Dense(1, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)[..., 0]
+
+
+class CriticEnsemble(nn.Module):
+    """``num_heads`` independent ``QNetwork`` s (``q_<i>``, each with its own encoder): TD3's twin critics.
+    ``obs (..., *leaf), action (..., A) -> Q (..., num_heads)``."""
+
+    config: NetworkConfig
+    num_heads: int = 1
+
+    @nn.compact
+    def __call__(self, obs: Obs, action: jax.Array) -> jax.Array:
+        return jnp.stack(
+            [QNetwork(self.config, name=f"q_{i}")(obs, action) for i in range(self.num_heads)], -1
+        )
 
 
 class ValueNetwork(nn.Module):
@@ -178,7 +212,7 @@ class ValueNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs: Obs) -> jax.Array:
         x = ObsEncoder(self.config, name="encoder")(obs)
-        x = MLP(self.config.hidden, self.config.activation, name="torso")(x)
+        x = MLP(self.config.hidden, self.config.activation, self.config.layer_norm, name="torso")(x)
         return nn.Dense(1, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)[..., 0]
 
 

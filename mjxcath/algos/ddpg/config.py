@@ -57,6 +57,21 @@ class DDPGConfig:
     """OU mean-reversion rate."""
     ou_dt: float = 0.01
     """OU time step."""
+    noise_std_final: float | None = None
+    """Noise scale at the end of the linear noise schedule (None: constant ``noise_std``)."""
+    noise_decay_steps: int = 0
+    """Env steps over which the noise scale goes linearly from ``noise_std`` to ``noise_std_final``."""
+    twin_critics: bool = False
+    """TD3's clipped double Q: two critics, the target is the smaller of their target values."""
+    target_noise: float = 0.0
+    """TD3's target policy smoothing: std of the Gaussian noise added to the target action (0 = off)."""
+    target_noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise."""
+    actor_delay: int = 1
+    """Critic updates per actor (and target) update (TD3: 2)."""
+    augment_shift: int = 0
+    """Random-shift augmentation of image observations in sampled batches (DrQ): pad by this many pixels
+    (edge replicate) and crop back at a random offset, per sample (0 = off)."""
     shared_encoder: bool = False
     """Actor uses the critic's encoder (no actor gradient into it); otherwise separate encoders."""
     actor_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
@@ -68,7 +83,7 @@ class DDPGConfig:
         owner = type(self).__name__
         if self.noise_type not in NOISE_TYPES:
             raise ValueError(f"{owner}.noise_type must be one of {NOISE_TYPES}, got {self.noise_type!r}")
-        for name in ("unroll_length", "n_step", "batch_size", "replay_size"):
+        for name in ("unroll_length", "n_step", "batch_size", "replay_size", "actor_delay"):
             check_at_least(owner, name, getattr(self, name), 1)
         for name in (
             "updates_per_iteration",
@@ -76,11 +91,22 @@ class DDPGConfig:
             "learning_starts",
             "noise_std",
             "noise_std_max",
+            "noise_decay_steps",
+            "target_noise",
+            "target_noise_clip",
+            "augment_shift",
         ):
             check_at_least(owner, name, getattr(self, name), 0)
         check_at_least(owner, "actor_preact_penalty", self.actor_preact_penalty, 0.0, "0 = off")
+        if self.noise_std_final is not None:
+            check_at_least(owner, "noise_std_final", self.noise_std_final, 0.0)
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"{owner}.tau must be in [0, 1], got {self.tau}")
+
+    @property
+    def num_critics(self) -> int:
+        """Critic heads: 2 with ``twin_critics``."""
+        return 2 if self.twin_critics else 1
 
     def check_loop(self, loop: LoopConfig) -> None:
         """Checks that need the run's settings too (none for DDPG)."""

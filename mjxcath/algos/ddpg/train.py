@@ -6,8 +6,9 @@ One training iteration (``Learner.train_iteration``) is a pure function of the `
      Ornstein-Uhlenbeck, independent per env; uniform random actions for the first ``warmup_steps`` steps);
   2. the transitions are written to a device ring buffer (``replay``), as render states when
      ``replay_compact_pixels`` and the env has ``render_from_state``;
-  3. ``updates_per_iteration`` gradient steps on sampled (optionally n-step) batches: critic, then actor,
-     then Polyak averaging of both targets.
+  3. ``updates_per_iteration`` gradient steps on sampled (optionally n-step, optionally random-shifted)
+     batches: the critics (TD3's clipped double Q and target smoothing when configured), then every
+     ``actor_delay``-th step the actor and the Polyak averaging of both targets.
 Bootstrapping: truncated episodes bootstrap from ``info["final_obs"]``; terminated ones do not.
 The full state (params, targets, optimiser states, replay, env states, noise, rngs, counters) is
 checkpointed, so a killed run resumes to the same final parameters as an uninterrupted one.
@@ -25,11 +26,11 @@ import numpy as np
 import optax
 from flax import struct
 
-from mjxcath.algos import acting, loop, replay
+from mjxcath.algos import acting, augment, loop, replay
 from mjxcath.algos.checkpoint import load_config, load_loop_config
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg.config import DDPGConfig
-from mjxcath.algos.ddpg.losses import compute_actor_loss, compute_critic_loss, polyak
+from mjxcath.algos.ddpg.losses import compute_actor_loss, compute_critic_loss, polyak, target_value
 from mjxcath.algos.ddpg.networks import Networks, make_networks
 from mjxcath.algos.logging import ProgressFn
 from mjxcath.algos.networks import NetworkConfig, dummy_obs
@@ -38,6 +39,9 @@ from mjxcath.envs.base import Env, State
 
 PyTree = Any
 ALGO = "ddpg"
+
+#: Metrics of the actor step (averaged over the steps that made one).
+ACTOR_METRICS = ("actor_loss", "preact_abs", "saturated")
 
 #: TrainState fields holding per-env data -> their env axis (split across devices when num_devices > 1).
 DATA_PARALLEL_AXES: dict[str, int] = {"env_state": 0, "noise": 0, "stats": 0, "buffer": 1}
@@ -60,6 +64,7 @@ class TrainState:
     rng: jax.Array
     env_steps: jax.Array
     iteration: jax.Array
+    updates: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -152,6 +157,7 @@ class Learner:
             rng=rng,
             env_steps=jnp.zeros((), jnp.int32),
             iteration=jnp.zeros((), jnp.int32),
+            updates=jnp.zeros((), jnp.int32),
         )
 
     # acting
@@ -162,7 +168,7 @@ class Learner:
         cfg = self.config
         k_noise, k_rand = jax.random.split(key)
         eps = jax.random.normal(k_noise, noise.shape, jnp.float32)
-        scale = jnp.asarray(self.noise_scale)[:, None]
+        scale = jnp.asarray(self.noise_scale)[:, None] * self.noise_schedule(ts.env_steps)
         if cfg.noise_type == "ou":
             noise = noise - cfg.ou_theta * noise * cfg.ou_dt + scale * math.sqrt(cfg.ou_dt) * eps
         else:
@@ -171,6 +177,26 @@ class Learner:
         action = jnp.clip(mu + noise, -1.0, 1.0)
         random = jax.random.uniform(k_rand, action.shape, jnp.float32, -1.0, 1.0)
         return jnp.where(ts.env_steps < cfg.warmup_steps, random, action), noise
+
+    def noise_schedule(self, env_steps: jax.Array) -> jax.Array:
+        """Factor on the noise scales: linear from 1 to ``noise_std_final / noise_std`` over
+        ``noise_decay_steps`` env steps (1 without a schedule)."""
+        cfg = self.config
+        if cfg.noise_std_final is None or cfg.noise_decay_steps <= 0 or cfg.noise_std <= 0:
+            return jnp.ones((), jnp.float32)
+        frac = jnp.clip(env_steps.astype(jnp.float32) / cfg.noise_decay_steps, 0.0, 1.0)
+        return 1.0 + frac * (cfg.noise_std_final / cfg.noise_std - 1.0)
+
+    def value(self, ts: TrainState, obs: PyTree) -> jax.Array:
+        """The first critic's ``Q(s, pi(s))`` of the deterministic policy. ``obs (B, ...) -> (B,)``: compared
+        with evaluation returns (critic calibration)."""
+        action = self.nets.policy(ts.actor_params, ts.critic_params, obs)
+        return self.nets.q(ts.critic_params, obs, action)[:, 0] / self.config.reward_scale
+
+    @property
+    def discount(self) -> float:
+        """The discount ``value`` estimates returns with."""
+        return self.config.gamma
 
     def collect(self, ts: TrainState, key: jax.Array) -> tuple[TrainState, acting.Transition]:
         """``unroll_length`` steps of all envs. Returns the state and transitions ``(U, E, ...)``."""
@@ -189,38 +215,59 @@ class Learner:
 
     # learning
     def update(self, ts: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
-        """One gradient step on the critic, then the actor, then the targets."""
+        """One gradient step on the critics; every ``actor_delay``-th one also on the actor and the targets."""
         cfg, nets = self.config, self.nets
+        k_sample, k_aug, k_aug_next, k_smooth = jax.random.split(key, 4)
         batch, ret, discount = replay.replay_sample_nstep(
-            ts.buffer, key, cfg.batch_size, cfg.n_step, cfg.gamma
+            ts.buffer, k_sample, cfg.batch_size, cfg.n_step, cfg.gamma
         )
-        obs = self.codec.decode(batch.obs)
-        next_obs = self.codec.decode(batch.next_obs)
+        obs = augment.shift_observations(self.codec.decode(batch.obs), k_aug, cfg.augment_shift)
+        next_obs = augment.shift_observations(
+            self.codec.decode(batch.next_obs), k_aug_next, cfg.augment_shift
+        )
         next_action = nets.policy(ts.target_actor_params, ts.target_critic_params, next_obs)
-        next_q = nets.q(ts.target_critic_params, next_obs, next_action)
+        next_q = target_value(
+            lambda a: nets.q(ts.target_critic_params, next_obs, a),
+            next_action,
+            k_smooth,
+            cfg.target_noise,
+            cfg.target_noise_clip,
+        )
 
         (c_loss, c_aux), c_grads = jax.value_and_grad(compute_critic_loss, has_aux=True)(
             ts.critic_params, obs, batch.action, cfg.reward_scale * ret, discount, next_q, nets.q
         )
         c_upd, critic_opt_state = self.critic_opt.update(c_grads, ts.critic_opt_state, ts.critic_params)
         critic_params = optax.apply_updates(ts.critic_params, c_upd)
-
-        preact_fn = lambda p, o: nets.preact(p, critic_params, o)
-        (a_loss, a_aux), a_grads = jax.value_and_grad(compute_actor_loss, has_aux=True)(
-            ts.actor_params, critic_params, obs, preact_fn, nets.q, cfg.actor_preact_penalty
-        )
-        a_upd, actor_opt_state = self.actor_opt.update(a_grads, ts.actor_opt_state, ts.actor_params)
-        actor_params = optax.apply_updates(ts.actor_params, a_upd)
-
         ts = ts.replace(
-            actor_params=actor_params,
-            critic_params=critic_params,
-            actor_opt_state=actor_opt_state,
-            critic_opt_state=critic_opt_state,
-            target_actor_params=polyak(ts.target_actor_params, actor_params, cfg.tau),
-            target_critic_params=polyak(ts.target_critic_params, critic_params, cfg.tau),
+            critic_params=critic_params, critic_opt_state=critic_opt_state, updates=ts.updates + 1
         )
-        return ts, {"critic_loss": c_loss, "actor_loss": a_loss, **c_aux, **a_aux}
+
+        def actor_step(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+            preact_fn = lambda p, o: nets.preact(p, ts.critic_params, o)
+            (a_loss, a_aux), a_grads = jax.value_and_grad(compute_actor_loss, has_aux=True)(
+                ts.actor_params, ts.critic_params, obs, preact_fn, nets.q, cfg.actor_preact_penalty
+            )
+            a_upd, actor_opt_state = self.actor_opt.update(a_grads, ts.actor_opt_state, ts.actor_params)
+            actor_params = optax.apply_updates(ts.actor_params, a_upd)
+            ts = ts.replace(
+                actor_params=actor_params,
+                actor_opt_state=actor_opt_state,
+                target_actor_params=polyak(ts.target_actor_params, actor_params, cfg.tau),
+                target_critic_params=polyak(ts.target_critic_params, ts.critic_params, cfg.tau),
+            )
+            return ts, {"actor_loss": a_loss, **a_aux, "actor_updates": jnp.ones((), jnp.float32)}
+
+        if cfg.actor_delay == 1:
+            ts, a_metrics = actor_step(ts)
+        else:
+
+            def no_actor_step(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+                shapes = jax.eval_shape(actor_step, ts)[1]
+                return ts, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+            ts, a_metrics = jax.lax.cond(ts.updates % cfg.actor_delay == 0, actor_step, no_actor_step, ts)
+        return ts, {"critic_loss": c_loss, **c_aux, **a_metrics}
 
     def train_iteration(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array], jax.Array]:
         """Collect, insert into replay, and (once learning has started) ``updates_per_iteration`` updates.
@@ -237,7 +284,11 @@ class Learner:
 
         def learn(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
             ts, m = jax.lax.scan(self.update, ts, jax.random.split(k_update, cfg.updates_per_iteration))
-            return ts, jax.tree.map(jnp.mean, m) | {"updates": jnp.float32(cfg.updates_per_iteration)}
+            # actor metrics: means over the steps that updated the actor (every actor_delay-th)
+            n_actor = m.pop("actor_updates")
+            actor = {k: (m.pop(k) * n_actor).sum() / jnp.maximum(n_actor.sum(), 1.0) for k in ACTOR_METRICS}
+            means = jax.tree.map(jnp.mean, m) | actor
+            return ts, means | {"updates": jnp.float32(cfg.updates_per_iteration)}
 
         def skip(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
             shapes = jax.eval_shape(learn, ts)[1]
