@@ -146,7 +146,7 @@ def test_jax_impl_is_refused_with_a_clear_error(tmp_path) -> None:
     _write_folder(tmp_path)
     ph = load_cathsim_phantom(tmp_path, "phantomx")
     with pytest.raises(ValueError, match="warp"):
-        mjxcath.make("navigate", phantom_obj=ph, impl="jax", catheter="tiny", physics="cathsim_nofluid")
+        mjxcath.make("navigate", phantom_obj=ph, impl="jax", sim="tiny")
 
 
 def test_missing_files_give_clear_errors(tmp_path) -> None:

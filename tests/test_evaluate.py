@@ -185,9 +185,9 @@ def _tiny_run(root, name: str, init_seed: int, steps: int = 6, algo: str = "ddpg
 
 
 def _tiny_nav(**kw: Any) -> NavConfig:
-    """The tiny catheter in the test tube from 64 x 64 pixels, impl="jax"."""
-    base = dict(phantom="tube", target="branch", obs_type="pixels", catheter="tiny", impl="jax")
-    return NavConfig(**{**base, "physics": "cathsim_nofluid", "image_size": 64, **kw})
+    """The tiny catheter in the test tube from 64 x 64 pixels (MuJoCo C)."""
+    base = dict(phantom="tube", target="branch", obs_type="pixels", sim="tiny", impl="c")
+    return NavConfig(**{**base, "image_size": 64, **kw})
 
 
 def test_evaluate_script_end_to_end(tmp_path):
@@ -197,7 +197,7 @@ def test_evaluate_script_end_to_end(tmp_path):
     media = tmp_path / "img" / "tiny"
     assert evaluate.main([run, "--episodes", "2", "--out", str(out), "--media", str(media)]) == 0
     res = json.loads((tmp_path / "eval.json").read_text())
-    assert res["episodes"] == 2 and res["max_steps"] == 5 and res["impl"] == "jax"
+    assert res["episodes"] == 2 and res["max_steps"] == 5 and res["impl"] == "c"
     assert res["per_episode"]["length"] == [5, 5] and res["summary"]["success_rate"] == 0.0
     assert res["summary"]["time_to_target"]["mean"] is None  # no success: no time to target
     assert all(p > 0 for p in res["per_episode"]["path_length"])
@@ -207,7 +207,7 @@ def test_evaluate_script_end_to_end(tmp_path):
     md = (tmp_path / "eval.md").read_text()
     assert "| tube | DDPG | 2 |" in md and "mjxcath-eval" in md
     assert (
-        res["env"]["max_episode_steps"] == 5 and res["env_label"]["catheter"] == "tiny"
+        res["env"]["max_episode_steps"] == 5 and res["env_label"]["sim"] == "tiny"
     )  # the run's own env
     assert os.path.exists(f"{media}_failure_strip.png") and os.path.exists(f"{media}_failure.gif")
     assert not os.path.exists(f"{media}_success_strip.png")
@@ -457,7 +457,7 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     env = mjxcath.make(
         "navigate",
         impl="warp",
-        catheter="tiny",
+        sim="tiny",
         phantom="tube",
         target="branch",
         obs_type="state",
