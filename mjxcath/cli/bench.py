@@ -173,7 +173,10 @@ def run(args: BenchArgs) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     """Parse, measure, print (and write) the table."""
     args = tyro.cli(BenchArgs, args=argv)
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    from mjxcath.cli import process
+
+    process.set_cpu_xla_flags()
+    process.quiet_warp()
     import jax
 
     from mjxcath import provenance
