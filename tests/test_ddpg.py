@@ -66,7 +66,7 @@ def _tiny(**kw: object) -> tuple[DDPGConfig, LoopConfig]:
 
 
 def test_critic_loss_hand_computed() -> None:
-    q_fn = lambda p, o, a: p["w"] * o[:, 0] + a[:, 0]
+    q_fn = lambda p, o, a: (p["w"] * o[:, 0] + a[:, 0])[:, None]  # one critic head: (B, 1)
     params = {"w": jnp.float32(2.0)}
     obs, action = jnp.array([[1.0], [2.0]]), jnp.array([[0.5], [-1.0]])
     ret, discount, next_q = jnp.array([1.0, 0.0]), jnp.array([0.9, 0.0]), jnp.array([2.0, 5.0])
@@ -83,11 +83,17 @@ def test_critic_loss_hand_computed() -> None:
         params
     )
     np.testing.assert_allclose(float(g2["w"]), 3.9, rtol=1e-6)
+    # twin critics: the loss is the mean over both heads; heads Q and Q + 1 give ((0.3^2 + 3^2) + (0.7^2 +
+    # 4^2)) / 4, and "q" reports the first head
+    twin = lambda p, o, a: jnp.concatenate([q_fn(p, o, a), q_fn(p, o, a) + 1.0], -1)
+    loss2, aux2 = compute_critic_loss(params, obs, action, ret, discount, next_q, twin)
+    np.testing.assert_allclose(float(loss2), (0.3**2 + 3.0**2 + 0.7**2 + 4.0**2) / 4, rtol=1e-6)
+    np.testing.assert_allclose(float(aux2["q"]), 2.75, rtol=1e-6)
 
 
 def test_actor_loss_hand_computed() -> None:
     preact_fn = lambda p, o: p["k"] * o
-    q_fn = lambda p, o, a: -jnp.sum((a - p["c"]) ** 2, axis=-1)
+    q_fn = lambda p, o, a: -jnp.sum((a - p["c"]) ** 2, axis=-1, keepdims=True)  # (B, 1)
     actor, critic = {"k": jnp.float32(0.5)}, {"c": jnp.float32(1.0)}
     obs = jnp.array([[1.0], [3.0], [8.0]])  # u = [0.5, 1.5, 4.0], a = tanh(u), Q = -(a - 1)^2
     o, u = np.array([1.0, 3.0, 8.0]), np.array([0.5, 1.5, 4.0])

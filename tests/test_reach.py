@@ -15,7 +15,7 @@ from mjxcath.sim.phantoms import get_phantom
 from mjxcath.sim.presets import get_sim_preset
 from mjxcath.sim.scene import build_scene
 
-DATA = Path(__file__).resolve().parents[1] / "mjxcath" / "phantoms" / "data"
+DATA = Path(__file__).resolve().parents[1] / "mjxcath" / "sim" / "phantoms" / "data"
 SUCCESS_RADIUS = 0.008
 """The paper's success radius (m)."""
 
