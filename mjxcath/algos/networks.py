@@ -17,8 +17,9 @@ so that ``mjxcath.numpy_policy.NumpyPolicy`` can recompute a ``PolicyNetwork`` w
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import flax.linen as nn
 import jax
@@ -31,6 +32,9 @@ SINGLE_KEY = "obs"
 
 #: LayerNorm's epsilon (the NumPy runtime uses the same).
 LAYER_NORM_EPS = 1e-6
+
+#: ``NetworkConfig.init`` values.
+INITS = ("lecun", "orthogonal")
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "relu": nn.relu,
@@ -65,12 +69,35 @@ class NetworkConfig:
     exploding at high replay ratios)."""
     obs_keys: tuple[str, ...] = ()
     """Keys of a dict observation this network reads (sorted order); () = all."""
+    init: Literal["lecun", "orthogonal"] = "lecun"
+    """Weight initialisation (the forward pass is the same either way; biases start at 0): ``lecun`` (flax's
+    default: lecun-normal conv and hidden kernels, the head variance-scaled by ``head_init_scale``) or
+    ``orthogonal`` (cleanrl / OpenAI baselines: orthogonal kernels of gain sqrt(2) in the conv and hidden
+    layers, gain ``head_init_scale`` in the head; cleanrl uses 0.01 for a policy head, 1.0 for a value head)."""
 
     def __post_init__(self) -> None:
         if not len(self.cnn_channels) == len(self.cnn_kernels) == len(self.cnn_strides):
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must have the same length")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {list(INITS)}, got {self.init!r}")
+
+
+def hidden_init(init: str) -> Callable[..., jax.Array]:
+    """Kernel initialiser of the conv and hidden dense layers for ``NetworkConfig.init``: lecun-normal (flax's
+    default) or orthogonal with gain sqrt(2)."""
+    if init == "orthogonal":
+        return nn.initializers.orthogonal(math.sqrt(2.0))
+    return nn.initializers.lecun_normal()
+
+
+def head_init(init: str, scale: float) -> Callable[..., jax.Array]:
+    """Kernel initialiser of an output layer: variance scaling by ``scale`` (fan-in, uniform) for ``lecun``,
+    orthogonal with gain ``scale`` for ``orthogonal``."""
+    if init == "orthogonal":
+        return nn.initializers.orthogonal(scale)
+    return nn.initializers.variance_scaling(scale, "fan_in", "uniform")
 
 
 def obs_leaves(obs: Obs, keys: Sequence[str] = ()) -> dict[str, jax.Array]:
@@ -96,12 +123,13 @@ class MLP(nn.Module):
     sizes: Sequence[int]
     activation: str = "relu"
     layer_norm: bool = False
+    init: str = "lecun"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
         for i, size in enumerate(self.sizes):
-            x = nn.Dense(size, name=f"dense_{i}")(x)
+            x = nn.Dense(size, kernel_init=hidden_init(self.init), name=f"dense_{i}")(x)
             if self.layer_norm:
                 x = nn.LayerNorm(epsilon=LAYER_NORM_EPS, name=f"ln_{i}")(x)
             x = act(x)
@@ -115,14 +143,17 @@ class NatureCNN(nn.Module):
     kernels: Sequence[int] = (8, 4, 3)
     strides: Sequence[int] = (4, 2, 1)
     dense: int = 512
+    init: str = "lecun"
 
     @nn.compact
     def __call__(self, image: jax.Array) -> jax.Array:
         x = image.astype(jnp.float32) / 255.0
+        kinit = hidden_init(self.init)
         for i, (c, k, s) in enumerate(zip(self.channels, self.kernels, self.strides, strict=True)):
-            x = nn.relu(nn.Conv(c, (k, k), strides=(s, s), padding="VALID", name=f"conv_{i}")(x))
+            conv = nn.Conv(c, (k, k), strides=(s, s), padding="VALID", kernel_init=kinit, name=f"conv_{i}")
+            x = nn.relu(conv(x))
         x = x.reshape((x.shape[0], -1))
-        return nn.relu(nn.Dense(self.dense, name="dense")(x))
+        return nn.relu(nn.Dense(self.dense, kernel_init=kinit, name="dense")(x))
 
 
 class ObsEncoder(nn.Module):
@@ -140,14 +171,19 @@ class ObsEncoder(nn.Module):
                 lead = x.shape[:-3]
                 flat = x.reshape((-1, *x.shape[-3:]))
                 f = NatureCNN(
-                    cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, cfg.cnn_dense, name=f"cnn_{key}"
+                    cfg.cnn_channels,
+                    cfg.cnn_kernels,
+                    cfg.cnn_strides,
+                    cfg.cnn_dense,
+                    cfg.init,
+                    name=f"cnn_{key}",
                 )(flat)
                 f = f.reshape((*lead, f.shape[-1]))
             else:
                 lead = x.shape[:-1]
                 f = x.astype(jnp.float32)
                 if cfg.state_hidden:
-                    f = MLP(cfg.state_hidden, cfg.activation, cfg.layer_norm, name=f"mlp_{key}")(f)
+                    f = MLP(cfg.state_hidden, cfg.activation, cfg.layer_norm, cfg.init, name=f"mlp_{key}")(f)
             if batch_shape is None:
                 batch_shape = lead
             elif lead != batch_shape:
@@ -156,8 +192,12 @@ class ObsEncoder(nn.Module):
         return jnp.concatenate(feats, axis=-1) if len(feats) > 1 else feats[0]
 
 
-def _head_init(scale: float) -> Callable[..., jax.Array]:
-    return nn.initializers.variance_scaling(scale, "fan_in", "uniform")
+def _torso(config: NetworkConfig) -> MLP:
+    return MLP(config.hidden, config.activation, config.layer_norm, config.init, name="torso")
+
+
+def _head(config: NetworkConfig, size: int) -> nn.Dense:
+    return nn.Dense(size, kernel_init=head_init(config.init, config.head_init_scale), name="head")
 
 
 class PolicyNetwork(nn.Module):
@@ -173,8 +213,7 @@ class PolicyNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs: Obs) -> jax.Array:
         x = ObsEncoder(self.config, name="encoder")(obs)
-        x = MLP(self.config.hidden, self.config.activation, self.config.layer_norm, name="torso")(x)
-        return nn.Dense(self.output_size, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)
+        return _head(self.config, self.output_size)(_torso(self.config)(x))
 
 
 class QNetwork(nn.Module):
@@ -186,8 +225,7 @@ class QNetwork(nn.Module):
     def __call__(self, obs: Obs, action: jax.Array) -> jax.Array:
         x = ObsEncoder(self.config, name="encoder")(obs)
         x = jnp.concatenate([x, action.astype(jnp.float32)], axis=-1)
-        x = MLP(self.config.hidden, self.config.activation, self.config.layer_norm, name="torso")(x)
-        return nn.Dense(1, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)[..., 0]
+        return _head(self.config, 1)(_torso(self.config)(x))[..., 0]
 
 
 class CriticEnsemble(nn.Module):
@@ -212,8 +250,7 @@ class ValueNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs: Obs) -> jax.Array:
         x = ObsEncoder(self.config, name="encoder")(obs)
-        x = MLP(self.config.hidden, self.config.activation, self.config.layer_norm, name="torso")(x)
-        return nn.Dense(1, kernel_init=_head_init(self.config.head_init_scale), name="head")(x)[..., 0]
+        return _head(self.config, 1)(_torso(self.config)(x))[..., 0]
 
 
 def deterministic_action(policy_out: jax.Array, action_size: int) -> jax.Array:
