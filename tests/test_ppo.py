@@ -329,7 +329,7 @@ def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None
     run = dataclasses.replace(SMALL_LOOP, total_steps=BATCH * 2)
     folded, _ = ppo.train(env, config, run, run_dir=str(tmp_path))
     params = ppo.policy_params_of(_final_train_state(str(tmp_path), env, config, run.num_envs))
-    assert float(np.abs(np.asarray(params.normalizer.mean)).sum()) > 0  # the normaliser was updated
+    assert float(np.abs(np.asarray(params.normalizer.mean["state"])).sum()) > 0  # the normaliser was updated
     example = env.reset(jax.random.PRNGKey(0)).obs
     nets = ppo.make_networks(env.observation_shape, env.action_size, config, example)
     obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 32)).obs

@@ -14,11 +14,12 @@ from mjxcath.algos.ppo.networks import (
     PPOPolicyParams,
     deterministic_action,
     deterministic_policy_params,
+    float_part,
     fold_normalizer,
     init_normalizer,
     make_networks,
     normalize_obs,
-    state_part,
+    select_keys,
 )
 from mjxcath.algos.ppo.train import (
     ALGO,
@@ -49,6 +50,7 @@ __all__ = [
     "compute_loss",
     "deterministic_action",
     "deterministic_policy_params",
+    "float_part",
     "fold_normalizer",
     "init_normalizer",
     "make_networks",
@@ -56,7 +58,7 @@ __all__ = [
     "policy_params_of",
     "restore_policy",
     "restore_train_state",
-    "state_part",
+    "select_keys",
     "termination_of",
     "train",
 ]

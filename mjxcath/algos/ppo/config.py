@@ -40,11 +40,13 @@ class PPOConfig:
     normalize_advantage: bool = True
     """Standardise advantages per minibatch."""
     normalize_observations: bool = True
-    """Running mean/std normalisation of state (float vector) observations; images are never normalised."""
+    """Running mean/std normalisation of the float (vector) observation leaves (a state observation; ``state``
+    and ``proprio`` of a dict one), each network normalising the keys it reads; images are never normalised."""
     policy_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     """Policy architecture (NatureCNN for images, as DDPG's actor); outputs ``2 * action_size`` logits."""
     value_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
-    """Value architecture (its own encoder)."""
+    """Value architecture (its own encoder). ``obs_keys=("state",)`` gives a critic on the privileged state
+    (asymmetric actor-critic, with the env's ``obs_type="both"``) beside a policy on ``("pixels", "proprio")``."""
     init_noise_std: float = 1.0
     """Initial std of the pre-tanh Gaussian (softplus offset of the std logits at init)."""
 

@@ -1,6 +1,7 @@
 """PPO's networks: the shared ``mjxcath.algos.networks`` policy and value modules behind brax's
 ``PPONetworks`` interface (so ``brax.training.agents.ppo.networks.make_inference_fn`` works on our params),
-running normalisation of state observations, and the normaliser folded into the exported policy."""
+running normalisation of the float (vector) observation leaves, and the normaliser folded into the exported
+policy."""
 
 from __future__ import annotations
 
@@ -24,31 +25,45 @@ from mjxcath.envs.base import Observation
 Params = Any
 
 
-def state_part(obs: Observation) -> jax.Array | None:
-    """The float vector part of an observation that gets running normalisation, or None (pure image)."""
+def _is_float(x: Any) -> bool:
+    return jnp.issubdtype(jnp.dtype(x.dtype), jnp.floating)
+
+
+def float_part(obs: Observation) -> Any:
+    """The part of an observation that gets running normalisation: a float (vector) observation itself, the
+    float leaves ``{key: leaf}`` of a dict observation (images left out; possibly empty), or None (an image).
+    Leaves may be arrays or ``jax.ShapeDtypeStruct`` s."""
     if isinstance(obs, Mapping):
-        return obs.get("state")
-    if jnp.issubdtype(obs.dtype, jnp.floating):
-        return obs
-    return None
+        return {k: v for k, v in obs.items() if _is_float(v)}
+    return obs if _is_float(obs) else None
+
+
+def select_keys(obs: Observation, keys: tuple[str, ...]) -> Observation:
+    """The keys of a dict observation a network reads (``NetworkConfig.obs_keys``; () = all)."""
+    if keys and isinstance(obs, Mapping):
+        return {k: obs[k] for k in keys}
+    return obs
 
 
 def normalize_obs(obs: Observation, normalizer: running_statistics.NestedMeanStd | None) -> Observation:
-    """Normalise the state part of ``obs`` (any leading batch dims); images pass through unchanged."""
-    if normalizer is None or state_part(obs) is None:
+    """Normalise the float leaves of ``obs`` that ``normalizer`` covers (any leading batch dims); images and
+    leaves it has no statistics of pass through unchanged."""
+    if normalizer is None:
         return obs
     if isinstance(obs, Mapping):
-        return {**obs, "state": running_statistics.normalize(obs["state"], normalizer)}
+        mean, std = normalizer.mean, normalizer.std
+        return {k: (v - mean[k]) / std[k] if k in mean and _is_float(v) else v for k, v in obs.items()}
+    if not _is_float(obs):
+        return obs
     return running_statistics.normalize(obs, normalizer)
 
 
-def init_normalizer(observation_shape: Any) -> running_statistics.RunningStatisticsState:
-    """Running statistics of the state part; over an empty tree (nothing to normalise) for pure images."""
-    if isinstance(observation_shape, Mapping):
-        shape = observation_shape.get("state")
-    else:
-        shape = observation_shape if len(observation_shape) == 1 else None
-    nest: Any = {} if shape is None else jnp.zeros(tuple(shape), jnp.float32)
+def init_normalizer(example_obs: Any) -> running_statistics.RunningStatisticsState:
+    """Running statistics of ``float_part`` of an observation (``example_obs``: one unbatched observation,
+    arrays or ``jax.ShapeDtypeStruct`` leaves): an array for a float vector observation, ``{key: array}`` for the
+    float leaves of a dict one, an empty tree for a pure image."""
+    part = float_part(example_obs)
+    nest: Any = {} if part is None else jax.tree.map(lambda x: jnp.zeros(x.shape, jnp.float32), part)
     return running_statistics.init_state(nest)
 
 
@@ -77,7 +92,8 @@ def make_networks(
     of a tanh-squashed Gaussian (``brax.training.distribution.NormalTanhDistribution``:
     ``std = softplus(std_raw) + 1e-3``); its deterministic action is ``networks.deterministic_action`` of the
     logits, ``tanh(loc)``. ``value_network.apply(normalizer, params, obs) -> (...,)``. ``normalizer`` is the
-    running statistics of the state part (see ``normalize_obs``). ``example_obs``: ``networks.dummy_obs``.
+    running statistics of the float leaves (``init_normalizer``); each network normalises only the keys of a
+    dict observation it reads (``NetworkConfig.obs_keys``). ``example_obs``: ``networks.dummy_obs``.
     """
     dist = distribution.NormalTanhDistribution(event_size=action_size)
     # softplus(b) + min_std = init_noise_std where the head's kernel is ~0 (small init).
@@ -92,11 +108,13 @@ def make_networks(
         head["bias"] = head["bias"].at[action_size:].set(std_bias)
         return params
 
+    policy_keys, value_keys = config.policy_network.obs_keys, config.value_network.obs_keys
+
     def policy_apply(normalizer: Any, params: Params, obs: Observation) -> jax.Array:
-        return policy_module.apply(params, normalize_obs(obs, normalizer))
+        return policy_module.apply(params, normalize_obs(select_keys(obs, policy_keys), normalizer))
 
     def value_apply(normalizer: Any, params: Params, obs: Observation) -> jax.Array:
-        return value_module.apply(params, normalize_obs(obs, normalizer))
+        return value_module.apply(params, normalize_obs(select_keys(obs, value_keys), normalizer))
 
     return brax_ppo_networks.PPONetworks(
         policy_network=brax_networks.FeedForwardNetwork(init=policy_init, apply=policy_apply),
@@ -122,34 +140,38 @@ def fold_normalizer(
     network: NetworkConfig,
     example_obs: Any,
 ) -> Params:
-    """Policy params with the state normalisation ``(x - mean) / std`` folded into the first layer it feeds.
+    """Policy params with the normalisation ``(x - mean) / std`` of every float leaf the policy reads folded
+    into the first layer that leaf feeds (its ``encoder/mlp_<key>/dense_0``, else its rows of the torso's
+    ``dense_0`` or of the head).
 
     The result, applied to raw observations, equals the original on normalised ones (up to float rounding),
     so ``policy.npz`` and ``NumpyPolicy`` need no normaliser. ``example_obs``: one unbatched observation
     (arrays or ``jax.ShapeDtypeStruct`` leaves).
     """
-    leaves = shared.obs_leaves(example_obs)
-    state_key = "state" if isinstance(example_obs, Mapping) else shared.SINGLE_KEY
-    if state_key not in leaves or shared.is_image(leaves[state_key]):
+    if isinstance(example_obs, Mapping):
+        means, stds = normalizer.mean, normalizer.std
+    elif _is_float(example_obs):
+        means, stds = {shared.SINGLE_KEY: normalizer.mean}, {shared.SINGLE_KEY: normalizer.std}
+    else:  # a pure image: nothing to fold
         return policy_params
-    mean = jnp.asarray(normalizer.mean, jnp.float32)
-    std = jnp.asarray(normalizer.std, jnp.float32)
     params = jax.tree.map(lambda x: x, policy_params)  # fresh containers, shared leaves
     p = params["params"]
-    if network.state_hidden:
-        layer, offset = p["encoder"][f"mlp_{state_key}"]["dense_0"], 0
-    else:
-        layer = p["torso"]["dense_0"] if network.hidden else p["head"]
-        offset = 0
-        for key, leaf in leaves.items():
-            if key == state_key:
-                break
-            offset += network.cnn_dense if shared.is_image(leaf) else leaf.shape[-1]
-    rows = slice(offset, offset + mean.shape[0])
-    kernel = layer["kernel"]
-    w = kernel[rows]
-    layer["bias"] = layer["bias"] - jnp.sum((mean / std)[:, None] * w, axis=0)
-    layer["kernel"] = kernel.at[rows].set(w / std[:, None])
+    offset = 0  # where a leaf's features start in the torso's (or head's) input
+    for key, leaf in shared.obs_leaves(example_obs, network.obs_keys).items():
+        image = shared.is_image(leaf)
+        width = network.cnn_dense if image else leaf.shape[-1]
+        if not image and key in means:
+            if network.state_hidden:
+                layer, start = p["encoder"][f"mlp_{key}"]["dense_0"], 0
+            else:
+                layer, start = (p["torso"]["dense_0"] if network.hidden else p["head"]), offset
+            mean = jnp.asarray(means[key], jnp.float32)
+            std = jnp.asarray(stds[key], jnp.float32)
+            rows = slice(start, start + width)
+            w = layer["kernel"][rows]
+            layer["bias"] = layer["bias"] - jnp.sum((mean / std)[:, None] * w, axis=0)
+            layer["kernel"] = layer["kernel"].at[rows].set(w / std[:, None])
+        offset += network.state_hidden[-1] if network.state_hidden and not image else width
     return params
 
 

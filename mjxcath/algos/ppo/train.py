@@ -8,7 +8,7 @@ jax >= 0.10 removed). One training iteration (``Learner.train_iteration``) does,
 1. unroll ``unroll_length`` steps with the stochastic policy (``Learner.rollout``), recording ``V(obs_t)`` and
    the value of the true next observation (``info["final_obs"]`` after a done step: the env auto-resets);
 2. computes GAE (``compute_gae``), bootstrapping on time-out (truncation) but not on termination;
-3. updates the running observation statistics (state observations only; images are scaled by the encoder);
+3. updates the running observation statistics (float leaves only; images are scaled by the encoder);
 4. runs ``num_epochs`` passes of ``num_minibatches`` clipped-surrogate updates (``compute_loss``).
 The whole training state is one pytree (``TrainState``), so a checkpointed run resumes exactly.
 """
@@ -37,9 +37,9 @@ from mjxcath.algos.ppo.networks import (
     PPOParams,
     PPOPolicyParams,
     deterministic_policy_params,
+    float_part,
     init_normalizer,
     make_networks,
-    state_part,
 )
 from mjxcath.envs.base import Env, Observation, State
 
@@ -147,7 +147,7 @@ class Learner:
         return TrainState(
             params=params,
             opt_state=self.optimizer.init(params),
-            normalizer=init_normalizer(self.env.observation_shape),
+            normalizer=init_normalizer(self.example_obs),
             env_state=env_state,
             stats=acting.init_episode_stats(env_state),
             rng=rng,
@@ -209,9 +209,9 @@ class Learner:
         )
         normalizer = ts.normalizer
         if cfg.normalize_observations:
-            s = state_part(data.obs)
-            if s is not None:
-                normalizer = running_statistics.update(normalizer, s)
+            part = float_part(data.obs)
+            if part is not None:
+                normalizer = running_statistics.update(normalizer, part)
         flat = jax.tree.map(
             lambda x: x.reshape((batch_size, *x.shape[2:])),
             Batch(data.obs, data.raw_action, data.log_prob, advantages, returns),
