@@ -6,10 +6,12 @@ own jitted iteration; brax's ``ppo.train`` is not used (brax 0.14.2 calls ``jax.
 jax >= 0.10 removed). One training iteration (``Learner.train_iteration``) does, for ``num_envs`` envs:
 
 1. unroll ``unroll_length`` steps with the stochastic policy (``Learner.rollout``), recording ``V(obs_t)`` and
-   the value of the true next observation (``info["final_obs"]`` after a done step: the env auto-resets);
+   the value of the true next observation (``info["final_obs"]`` after a done step: the env auto-resets), and
+   the reward, optionally divided by the running std of the discounted return (``reward_normalization``);
 2. computes GAE (``compute_gae``), bootstrapping on time-out (truncation) but not on termination;
 3. updates the running observation statistics (float leaves only; images are scaled by the encoder);
-4. runs ``num_epochs`` passes of ``num_minibatches`` clipped-surrogate updates (``compute_loss``).
+4. runs ``num_epochs`` passes of ``num_minibatches`` clipped-surrogate updates (``compute_loss``), on
+   random-shifted images with ``augment_shift``, at a constant or linearly decaying learning rate.
 The whole training state is one pytree (``TrainState``), so a checkpointed run resumes exactly.
 """
 
@@ -26,7 +28,7 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as brax_ppo_networks
 from flax import struct
 
-from mjxcath.algos import acting, checkpoint, loop
+from mjxcath.algos import acting, augment, checkpoint, loop
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.logging import ProgressFn
 from mjxcath.algos.networks import NetworkConfig
@@ -41,6 +43,7 @@ from mjxcath.algos.ppo.networks import (
     init_normalizer,
     make_networks,
 )
+from mjxcath.algos.ppo.rewards import RewardNormState, init_reward_norm, reward_std, update_reward_norm
 from mjxcath.envs.base import Env, Observation, State
 
 ALGO = "ppo"
@@ -48,7 +51,7 @@ Params = Any
 Metrics = dict[str, jax.Array]
 
 #: TrainState fields holding per-env data -> their env axis (split across devices when num_devices > 1).
-DATA_PARALLEL_AXES: dict[str, int] = {"env_state": 0, "stats": 0}
+DATA_PARALLEL_AXES: dict[str, int] = {"env_state": 0, "stats": 0, "reward_norm": 0}
 
 
 @struct.dataclass
@@ -63,6 +66,8 @@ class TrainState:
     rng: jax.Array
     env_steps: jax.Array  # int32 scalar, transitions collected so far
     iteration: jax.Array  # int32 scalar
+    # with config.reward_normalization, else None (the last field: checkpoints written before it still fit)
+    reward_norm: RewardNormState | None = None
 
 
 @struct.dataclass
@@ -72,7 +77,7 @@ class Rollout:
     obs: Observation
     raw_action: jax.Array  # pre-tanh sample
     log_prob: jax.Array  # behaviour log-prob of raw_action
-    reward: jax.Array  # scaled by config.reward_scaling
+    reward: jax.Array  # the training reward: normalised (reward_normalization), times config.reward_scaling
     value: jax.Array  # V(obs_t)
     next_value: jax.Array  # V(true next obs): V(final_obs) where done
     termination: jax.Array
@@ -82,6 +87,33 @@ class Rollout:
 def policy_params_of(ts: TrainState) -> PPOPolicyParams:
     """The trained parameters of a training state, in brax's order."""
     return PPOPolicyParams(ts.normalizer, ts.params.policy, ts.params.value)
+
+
+def make_lr_schedule(config: PPOConfig, num_iterations: int | None) -> optax.Schedule:
+    """The learning rate as a function of the gradient-step count (the optimiser's ``count``): constant, or
+    ``learning_rate * (1 - i / num_iterations)`` in iteration ``i = count // updates_per_iteration`` (cleanrl's
+    linear annealing; never below 0)."""
+    lr = config.learning_rate
+    if config.lr_schedule == "constant":
+        return lambda count: jnp.full((), lr, jnp.float32)
+    if num_iterations is None:
+        raise ValueError(
+            "PPOConfig.lr_schedule='linear' needs the run's length: Learner.create(..., total_steps=)"
+        )
+    per_iteration = config.updates_per_iteration
+
+    def schedule(count: jax.Array) -> jax.Array:
+        frac = 1.0 - (count // per_iteration).astype(jnp.float32) / num_iterations
+        return lr * jnp.maximum(frac, 0.0)
+
+    return schedule
+
+
+def explained_variance(values: jax.Array, returns: jax.Array) -> jax.Array:
+    """``1 - Var(returns - values) / Var(returns)`` over all elements (1: perfect, 0: no better than the mean;
+    0 where the returns do not vary)."""
+    var_y = jnp.var(returns)
+    return jnp.where(var_y > 0, 1.0 - jnp.var(returns - values) / jnp.where(var_y > 0, var_y, 1.0), 0.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -94,20 +126,28 @@ class Learner:
     num_envs: int
     nets: brax_ppo_networks.PPONetworks
     optimizer: optax.GradientTransformation
+    lr_schedule: optax.Schedule
     example_obs: Any
     name: str = ALGO
 
     @staticmethod
-    def create(env: Env, config: PPOConfig, num_envs: int) -> Learner:
-        """Build the learner for ``env``, ``config`` and ``num_envs`` parallel envs."""
+    def create(env: Env, config: PPOConfig, num_envs: int, total_steps: int | None = None) -> Learner:
+        """Build the learner for ``env``, ``config`` and ``num_envs`` parallel envs; ``total_steps``
+        (``LoopConfig.total_steps``) sets the length of a ``linear`` learning-rate schedule."""
         config.check_loop(LoopConfig(num_envs=num_envs))
         example = acting.example_obs(env)
+        iterations = None
+        if total_steps is not None:
+            iterations = loop.num_iterations(total_steps, config.batch_size(num_envs))
+        schedule = make_lr_schedule(config, iterations)
+        lr: float | optax.Schedule = config.learning_rate if config.lr_schedule == "constant" else schedule
         return Learner(
             env=env,
             config=config,
             num_envs=num_envs,
             nets=make_networks(env.observation_shape, env.action_size, config, example),
-            optimizer=make_optimizer(config.learning_rate, config.max_grad_norm),
+            optimizer=make_optimizer(lr, config.max_grad_norm),
+            lr_schedule=schedule,
             example_obs=example,
         )
 
@@ -136,6 +176,23 @@ class Learner:
         """``deterministic_policy_params``: the policy with the observation normaliser folded in."""
         return deterministic_policy_params(self.config, policy_params_of(ts), self.example_obs)
 
+    def reward_unit(self, ts: TrainState) -> jax.Array:
+        """Env reward per training reward: ``sqrt(var + eps) / reward_scaling`` with reward normalisation,
+        else ``1 / reward_scaling``."""
+        unit = jnp.full((), 1.0 / self.config.reward_scaling, jnp.float32)
+        return unit if ts.reward_norm is None else unit * reward_std(ts.reward_norm)
+
+    def value(self, ts: TrainState, obs: Observation) -> jax.Array:
+        """The value network at ``obs (B, ...)`` in env-reward units (reward scaling and normalisation
+        undone): ``(B,)``, the stochastic policy's discounted return as the critic estimates it (the loop's
+        critic-calibration check compares it with evaluation returns)."""
+        return self.nets.value_network.apply(ts.normalizer, ts.params.value, obs) * self.reward_unit(ts)
+
+    @property
+    def discount(self) -> float:
+        """The discount ``value`` estimates returns with."""
+        return self.config.discounting
+
     # init
     def init(self, rng: jax.Array) -> TrainState:
         """Fresh training state: initialised networks and ``num_envs`` reset envs."""
@@ -153,6 +210,7 @@ class Learner:
             rng=rng,
             env_steps=jnp.zeros((), jnp.int32),
             iteration=jnp.zeros((), jnp.int32),
+            reward_norm=init_reward_norm(self.num_envs) if self.config.reward_normalization else None,
         )
 
     # acting
@@ -160,39 +218,43 @@ class Learner:
         """Unroll ``unroll_length`` steps of all envs with the stochastic policy (parameters unchanged).
 
         Values of the true next observations are computed on the fly, so next observations (images) are never
-        stored. Updates ``ts.env_state`` and the episode statistics ``ts.stats``.
+        stored. Updates ``ts.env_state``, the episode statistics ``ts.stats`` and the reward normaliser
+        ``ts.reward_norm``.
         """
         nets, cfg = self.nets, self.config
         dist = nets.parametric_action_distribution
         value_fn = functools.partial(nets.value_network.apply, ts.normalizer, ts.params.value)
+        Carry = tuple[State, acting.EpisodeStats, RewardNormState | None]
 
-        def one_step(
-            carry: tuple[State, acting.EpisodeStats], k: jax.Array
-        ) -> tuple[tuple[State, acting.EpisodeStats], Rollout]:
-            state, stats = carry
+        def one_step(carry: Carry, k: jax.Array) -> tuple[Carry, Rollout]:
+            state, stats, reward_norm = carry
             logits = nets.policy_network.apply(ts.normalizer, ts.params.policy, state.obs)
             raw = dist.sample_no_postprocessing(logits, k)
             nstate = acting.batched_step(self.env, state, dist.postprocess(raw))
+            reward = nstate.reward
+            if reward_norm is not None:
+                reward_norm, reward = update_reward_norm(reward_norm, reward, nstate.done, cfg.discounting)
             out = Rollout(
                 obs=state.obs,
                 raw_action=raw,
                 log_prob=dist.log_prob(logits, raw),
-                reward=nstate.reward * cfg.reward_scaling,
+                reward=reward * cfg.reward_scaling,
                 value=value_fn(state.obs),
                 next_value=value_fn(acting.true_next_obs(nstate)),
                 termination=termination_of(nstate),
                 done=nstate.done.astype(jnp.float32),
             )
-            return (nstate, acting.update_episode_stats(stats, nstate)), out
+            return (nstate, acting.update_episode_stats(stats, nstate), reward_norm), out
 
         keys = jax.random.split(key, cfg.unroll_length)
-        (env_state, stats), data = jax.lax.scan(one_step, (ts.env_state, ts.stats), keys)
-        return ts.replace(env_state=env_state, stats=stats), data
+        carry = (ts.env_state, ts.stats, ts.reward_norm)
+        (env_state, stats, reward_norm), data = jax.lax.scan(one_step, carry, keys)
+        return ts.replace(env_state=env_state, stats=stats, reward_norm=reward_norm), data
 
     # learning
     def train_iteration(self, ts: TrainState) -> tuple[TrainState, Metrics, jax.Array]:
-        """Collect one unroll and run the PPO epochs on it. Returns the state, the iteration's loss means and a
-        weight of 1 (every iteration updates)."""
+        """Collect one unroll and run the PPO epochs on it. Returns the state, the iteration's metrics (loss
+        means and diagnostics) and a weight of 1 (every iteration updates)."""
         cfg, nets = self.config, self.nets
         batch_size = self.steps_per_iteration
         minibatch_size = batch_size // cfg.num_minibatches
@@ -223,9 +285,15 @@ class Learner:
         ) -> tuple[tuple[PPOParams, optax.OptState], Metrics]:
             params, opt_state = carry
             mb, k = x
+            if cfg.augment_shift > 0:
+                k, k_aug = jax.random.split(k)
+                mb = mb.replace(obs=augment.shift_observations(mb.obs, k_aug, cfg.augment_shift))
             (_, metrics), grads = grad_fn(params, normalizer, mb, k, nets, cfg)
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
-            metrics["grad_norm"] = optax.tree.norm(grads)
+            grad_norm = optax.tree.norm(grads)
+            metrics["grad_norm"] = grad_norm
+            clipped = grad_norm > cfg.max_grad_norm if cfg.max_grad_norm > 0 else jnp.zeros((), bool)
+            metrics["grad_clipped"] = clipped.astype(jnp.float32)
             return (optax.apply_updates(params, updates), opt_state), metrics
 
         def epoch(
@@ -244,6 +312,10 @@ class Learner:
         metrics = {k: jnp.mean(v) for k, v in losses.items()}
         metrics["value_mean"] = jnp.mean(data.value)
         metrics["reward_per_step"] = jnp.mean(data.reward)
+        metrics["explained_variance"] = explained_variance(data.value, returns)
+        metrics["learning_rate"] = self.lr_schedule(ts.iteration * cfg.updates_per_iteration)
+        if ts.reward_norm is not None:
+            metrics["reward_norm_std"] = reward_std(ts.reward_norm)
         ts = ts.replace(
             params=params,
             opt_state=opt_state,
@@ -277,7 +349,7 @@ def train(
       observation normaliser folded in (``deterministic_policy_params``), so ``tanh(out[..., :A])`` on raw
       observations is the deterministic action; and the last reported metrics.
     """
-    learner = Learner.create(env, config, loop_config.num_envs)
+    learner = Learner.create(env, config, loop_config.num_envs, loop_config.total_steps)
     return loop.train(
         learner, loop_config, run_dir=run_dir, progress_fn=progress_fn, eval_env=eval_env, resume=resume
     )
@@ -296,5 +368,5 @@ def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[Net
     """
     _, config = checkpoint.load_config(run_dir, PPOConfig)
     assert isinstance(config, PPOConfig)
-    learner = Learner.create(env, config, checkpoint.load_loop_config(run_dir).num_envs)
-    return loop.restore_policy(learner, run_dir, step)
+    run = checkpoint.load_loop_config(run_dir)
+    return loop.restore_policy(Learner.create(env, config, run.num_envs, run.total_steps), run_dir, step)
