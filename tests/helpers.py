@@ -17,9 +17,14 @@ def small_tube():
     return make_tube(TubeParams(n_around=8, spacing=0.012, stave_radius=0.002))
 
 
+#: The paper's env: no initial rotation, eq. (1) alone, one image, the wire at its physical width.
+PAPER_ENV = dict(initial_rotation=0.0, shaping=0.0, proprio=False, min_wire_px=0.0)
+
+
 def tiny_env(impl: str = "c", **overrides) -> mjxcath.CatheterNavigation:
-    """Tiny catheter (8 links, the ``tiny`` sim preset: CathSim options without fluid) in the small tube."""
-    kw = dict(impl=impl, sim="tiny", phantom_obj=small_tube())
+    """Tiny catheter (8 links, the ``tiny`` sim preset: CathSim options without fluid) in the small tube, with the
+    paper's env options (``PAPER_ENV``) unless overridden."""
+    kw = dict(impl=impl, sim="tiny", phantom_obj=small_tube(), **PAPER_ENV)
     kw.update(overrides)
     return mjxcath.make("navigate", **kw)
 

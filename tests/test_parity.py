@@ -49,6 +49,7 @@ def run_mujoco(env: mjxcath.CatheterNavigation, steps: int) -> dict[str, np.ndar
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))
     d = mujoco.MjData(m)
     d.mocap_pos[:] = np.asarray(s.data.mocap_pos)
+    d.qpos[:] = np.asarray(s.data.qpos)  # the initial rotation
     mujoco.mj_forward(m, d)
     walls = WallRange.of(env.scene.wall_geoms)
     head, force = [], []
@@ -117,6 +118,7 @@ def test_c_backend_state_is_mujoco_c_bit_for_bit():
     step = jax.jit(env.step)
     d = mujoco.MjData(m)
     d.mocap_pos[:] = np.asarray(s.data.mocap_pos)
+    d.qpos[:] = np.asarray(s.data.qpos)  # the initial rotation (a float32 value, exact in float64)
     mujoco.mj_forward(m, d)
     ref = np.empty(mujoco.mj_stateSize(m, STATE_SPEC))
     for t in range(30):

@@ -1,6 +1,8 @@
 """Deterministic-policy evaluation: ``num_episodes`` episodes in parallel, one per env, until each ends.
 
-Reported (``eval/`` prefix): ``episode_reward`` (+ ``_std``), ``episode_length`` in steps (+ ``_std``),
+Reported (``eval/`` prefix): ``episode_reward`` (+ ``_std``: the sum of the env's ``reward/eq1`` metric, the
+paper's eq. (1), when it has one, else of its reward), ``episode_training_reward`` (the sum of the training
+reward, shaping included), ``episode_length`` in steps (+ ``_std``),
 ``episode_seconds`` = length * env.dt (+ ``_std``), ``success_rate`` (fraction of episodes whose ``success``
 metric reached > 0.5 at any step, when the env has one) with ``success_seconds`` (+ ``_std``: length * dt over the
 successful episodes only, NaN when none succeeded: the paper's "time"), and for every metric k in ``state.metrics``:
@@ -50,6 +52,7 @@ def make_evaluator(
         acc0 = {
             "active": jnp.ones((e,), jnp.float32),
             "reward": z,
+            "train_reward": z,
             "discounted": z,
             "length": z,
             "sum": {k: z for k in keys},
@@ -66,7 +69,8 @@ def make_evaluator(
             a = acc["active"]
             acc = {
                 "active": a * (1.0 - nxt.done),
-                "reward": acc["reward"] + a * nxt.reward,
+                "reward": acc["reward"] + a * nxt.metrics.get("reward/eq1", nxt.reward),
+                "train_reward": acc["train_reward"] + a * nxt.reward,
                 "discounted": acc["discounted"] + a * nxt.reward * (1.0 if gamma is None else gamma) ** t,
                 "length": acc["length"] + a,
                 "sum": {k: acc["sum"][k] + a * nxt.metrics[k] for k in keys},
@@ -82,6 +86,7 @@ def make_evaluator(
         out = {
             "eval/episode_reward": acc["reward"].mean(),
             "eval/episode_reward_std": acc["reward"].std(),
+            "eval/episode_training_reward": acc["train_reward"].mean(),
             "eval/episode_length": acc["length"].mean(),
             "eval/episode_length_std": acc["length"].std(),
             "eval/episode_seconds": acc["length"].mean() * env.dt,
@@ -99,7 +104,9 @@ def make_evaluator(
             if value_fn is not None:
                 v = value_fn(value_params, obs0)
                 out["eval/value_reset"] = v.mean()
-                out["eval/critic_calibration"] = (v.mean() - ret.mean()) / jnp.maximum(jnp.abs(ret.mean()), 1e-6)
+                out["eval/critic_calibration"] = (v.mean() - ret.mean()) / jnp.maximum(
+                    jnp.abs(ret.mean()), 1e-6
+                )
         if "success" in acc["max"]:
             succ = (acc["max"]["success"] > 0.5).astype(jnp.float32)
             out["eval/success_rate"] = succ.mean()

@@ -82,24 +82,26 @@ class NavConfig:
     """Number of most recent frames stacked in pixel observations."""
     draw_target: bool = False
     """Draw the target marker into pixel observations."""
-    min_wire_px: float = 0.0
-    """Draw the wire at least this many pixels wide (0: its physical width, ~0.7 px at 128x128 on the arches)."""
-    proprio: bool = False
+    min_wire_px: float = 1.0
+    """Draw the wire at least this many pixels wide (0: its physical width, ~0.7 px at 128x128 on the arches,
+    which antialiasing turns into a faint line)."""
+    proprio: bool = True
     """Add proprioception to pixel observations (``obs["proprio"]``: slider position, cos/sin of the rotation,
     the last action): what the surgeon's hands know."""
-    initial_rotation: float = 0.0
+    initial_rotation: float = float(np.pi)
     """Half-range (rad) of the uniform random rotation of the wire at reset: the plane the pre-curved tip
-    bends in (pi: any direction). 0: the tip always starts in the same plane (the paper's reset)."""
-    train_episode_steps: int | None = None
+    bends in (pi: any direction, under which no constant action reaches arch1's BCA). 0: the tip always starts in
+    the same plane (the paper's reset)."""
+    train_episode_steps: int | None = 300
     """Episode cap of a training env (``CatheterNavigation(..., training=True)``); None: ``max_episode_steps``.
     Evaluation envs always use ``max_episode_steps``."""
-    stagger_starts: bool = False
+    stagger_starts: bool = True
     """Training envs start their first episode at a random step counter in ``[0, cap)``, so episodes end (and
     reset) all through training instead of all at once."""
     divergence: Literal["truncate", "terminate"] = "truncate"
     """How a diverged simulation ends its episode: as a time-out (the learner bootstraps from the last finite
     observation) or as a termination (no bootstrap)."""
-    shaping: float = 0.0
+    shaping: float = 10.0
     """Coefficient k (1/m) of potential-based shaping added to the TRAINING reward: ``k (gamma phi(s') -
     phi(s))`` with ``phi = -`` the geodesic distance of the head to the target along the target's centerline. 0:
     the paper's reward, eq. (1). Eq. (1) is always reported as ``metrics["reward/eq1"]``."""
@@ -198,7 +200,7 @@ class CatheterNavigation(Env):
         if config.shaping > 0 and self._path is None:
             raise ValueError(
                 f"NavConfig.shaping needs a centerline to the target {self.target_name!r}; phantom {phan.name!r} "
-                f"has centerlines for {sorted(phan.centerlines)}"
+                f"has centerlines for {sorted(phan.centerlines)}; pass shaping=0 to train on eq. (1) alone"
             )
         self._renderer = None
         if config.obs_type in ("pixels", "both"):

@@ -24,7 +24,8 @@ def active_mask(done: np.ndarray) -> np.ndarray:
 def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     """Per-episode numbers, each ``(E,)`` float64.
 
-    ``reward`` (sum over the episode's steps), ``length`` (steps), ``seconds`` (length * dt), ``success`` (0/1:
+    ``reward`` (sum over the episode's steps of the paper's eq. (1), the ``reward/eq1`` metric, when the env
+    reports it, else of its reward), ``training_reward`` (sum of the env's reward, shaping included), ``length`` (steps), ``seconds`` (length * dt), ``success`` (0/1:
     the ``success`` metric > 0.5 on some step of the episode), ``ended`` (0/1: ``done`` within the recorded
     steps), ``time_to_target`` (seconds, NaN unless success), ``wall_force`` (mean over steps of the summed
     wall-contact force, N), ``force_per_contact`` (mean of wall_force / num_contacts over steps with contacts,
@@ -64,7 +65,8 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     last = np.clip(length.astype(int) - 1, 0, t - 1)
     dist = m.get("distance", zeros)
     out = {
-        "reward": (af * traj.reward).sum(axis=1),
+        "reward": (af * m.get("reward/eq1", traj.reward)).sum(axis=1),
+        "training_reward": (af * traj.reward).sum(axis=1),
         "length": length,
         "seconds": length * dt,
         "success": success.astype(np.float64),

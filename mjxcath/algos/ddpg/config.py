@@ -16,9 +16,11 @@ class DDPGConfig:
 
     unroll_length: int = 1
     """Env steps per env per training iteration."""
-    updates_per_iteration: int = 8
-    """Gradient steps per training iteration (8: the setting of every GPU run in docs/RESULTS.md; 1 gives about
-    577 updates in the paper's 600k steps at 1024 envs, learning starting after 10k)."""
+    replay_ratio: float = 0.25
+    """Gradient steps per env step: each iteration makes ``round(replay_ratio * num_envs * unroll_length)``
+    updates (docs/ALGORITHMS.md: 8 updates per 1024 env steps left the critic starved)."""
+    updates_per_iteration: int | None = None
+    """Gradient steps per training iteration, overriding ``replay_ratio`` when set."""
     batch_size: int = 1024
     """Transitions per gradient step (tens of thousands are fine on a GPU)."""
     replay_size: int = 1_000_000
@@ -85,8 +87,10 @@ class DDPGConfig:
             raise ValueError(f"{owner}.noise_type must be one of {NOISE_TYPES}, got {self.noise_type!r}")
         for name in ("unroll_length", "n_step", "batch_size", "replay_size", "actor_delay"):
             check_at_least(owner, name, getattr(self, name), 1)
+        if self.updates_per_iteration is not None:
+            check_at_least(owner, "updates_per_iteration", self.updates_per_iteration, 0)
+        check_at_least(owner, "replay_ratio", self.replay_ratio, 0.0)
         for name in (
-            "updates_per_iteration",
             "warmup_steps",
             "learning_starts",
             "noise_std",
@@ -102,6 +106,14 @@ class DDPGConfig:
             check_at_least(owner, "noise_std_final", self.noise_std_final, 0.0)
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"{owner}.tau must be in [0, 1], got {self.tau}")
+
+    def updates(self, num_envs: int) -> int:
+        """Gradient steps per training iteration of ``num_envs`` envs."""
+        if self.updates_per_iteration is not None:
+            return self.updates_per_iteration
+        return (
+            max(1, round(self.replay_ratio * num_envs * self.unroll_length)) if self.replay_ratio > 0 else 0
+        )
 
     @property
     def num_critics(self) -> int:

@@ -6,7 +6,7 @@ One training iteration (``Learner.train_iteration``) is a pure function of the `
      Ornstein-Uhlenbeck, independent per env; uniform random actions for the first ``warmup_steps`` steps);
   2. the transitions are written to a device ring buffer (``replay``), as render states when
      ``replay_compact_pixels`` and the env has ``render_from_state``;
-  3. ``updates_per_iteration`` gradient steps on sampled (optionally n-step, optionally random-shifted)
+  3. ``config.updates(num_envs)`` gradient steps (the replay ratio times the env steps of the iteration) on sampled (optionally n-step, optionally random-shifted)
      batches: the critics (TD3's clipped double Q and target smoothing when configured), then every
      ``actor_delay``-th step the actor and the Polyak averaging of both targets.
 Bootstrapping: truncated episodes bootstrap from ``info["final_obs"]``; terminated ones do not.
@@ -270,7 +270,7 @@ class Learner:
         return ts, {"critic_loss": c_loss, **c_aux, **a_metrics}
 
     def train_iteration(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array], jax.Array]:
-        """Collect, insert into replay, and (once learning has started) ``updates_per_iteration`` updates.
+        """Collect, insert into replay, and (once learning has started) ``config.updates(num_envs)`` updates.
         Returns the state, the update means (zeros without updates; ``updates``: their count) and a weight of 1
         if updates ran, else 0."""
         cfg = self.config
@@ -282,20 +282,22 @@ class Learner:
             iteration=ts.iteration + 1,
         )
 
+        n_updates = cfg.updates(self.num_envs)
+
         def learn(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-            ts, m = jax.lax.scan(self.update, ts, jax.random.split(k_update, cfg.updates_per_iteration))
+            ts, m = jax.lax.scan(self.update, ts, jax.random.split(k_update, max(n_updates, 1)))
             # actor metrics: means over the steps that updated the actor (every actor_delay-th)
             n_actor = m.pop("actor_updates")
             actor = {k: (m.pop(k) * n_actor).sum() / jnp.maximum(n_actor.sum(), 1.0) for k in ACTOR_METRICS}
             means = jax.tree.map(jnp.mean, m) | actor
-            return ts, means | {"updates": jnp.float32(cfg.updates_per_iteration)}
+            return ts, means | {"updates": jnp.float32(n_updates)}
 
         def skip(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
             shapes = jax.eval_shape(learn, ts)[1]
             return ts, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
         start = jnp.logical_and(ts.env_steps >= cfg.learning_starts, ts.buffer.size >= cfg.n_step)
-        start = jnp.logical_and(start, cfg.updates_per_iteration > 0)
+        start = jnp.logical_and(start, n_updates > 0)
         ts, metrics = jax.lax.cond(start, learn, skip, ts)
         return ts, metrics, start.astype(jnp.float32)
 
