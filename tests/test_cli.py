@@ -62,7 +62,7 @@ def test_bad_values_are_refused_with_the_field_and_its_range(capsys: pytest.Capt
 
 #: A DDPG run on the bandit probe that takes seconds (4 envs on CPU: the default without --num-envs).
 BANDIT = [
-    "--probe", "bandit", "--total-steps", "64", "--no-progress-bar", "--updates-per-iteration", "1",
+    "--probe", "bandit", "--num-envs", "4", "--total-steps", "64", "--no-progress-bar", "--updates-per-iteration", "1",
     "--log-every", "16", "--checkpoint-every", "32", "--warmup-steps", "16", "--learning-starts", "16",
     "--batch-size", "16", "--replay-size", "256", "--gamma", "0", "--eval-max-steps", "1",
     "--actor-network.hidden", "8", "8", "--actor-preact-penalty", "0.01",
@@ -80,8 +80,7 @@ def test_train_resume_extend_and_export(tmp_path: os.PathLike) -> None:
         and saved["config"]["actor_preact_penalty"] == 0.01
     )
     assert saved["loop"]["total_steps"] == 64 and saved["loop"]["log_every"] == 16
-    if jax.default_backend() == "cpu":
-        assert saved["loop"]["num_envs"] == train.CPU_NUM_ENVS
+    assert saved["loop"]["num_envs"] == 4
     assert latest_checkpoint(run) == 64
     # the saturation diagnostics reach progress.csv: finite in the last training row (updates ran), a share in [0, 1]
     with open(os.path.join(run, "progress.csv")) as f:
@@ -134,29 +133,32 @@ def test_nothing_is_written_before_the_config_and_env_are_valid(tmp_path: os.Pat
 
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU default applies without an accelerator")
-def test_cpu_default_run_is_short(capsys: pytest.CaptureFixture) -> None:
-    """Without --num-envs / --total-steps a CPU run is short (a notice says so); the GPU defaults stay."""
+def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) -> None:
+    """Without --num-envs / --total-steps a CPU run is a short learning run from the state on MuJoCo C (a notice
+    says so); the GPU defaults stay."""
     args = train.TrainArgs()
-    assert args.algo.updates_per_iteration == 8 and args.loop.num_envs == 1024
+    assert args.algo.replay_ratio == 0.25 and args.loop.num_envs == 1024 and args.env.obs_type == "pixels"
     short = train.cpu_default(args, set())
     assert (short.loop.num_envs, short.loop.total_steps) == (train.CPU_NUM_ENVS, train.CPU_TOTAL_STEPS)
-    assert short.algo.updates_per_iteration == train.CPU_UPDATES_PER_ITERATION == 1
-    assert (
-        short.algo.batch_size == train.CPU_BATCH_SIZE
-        and short.algo.warmup_steps <= train.CPU_TOTAL_STEPS // 4
-    )
+    assert all(getattr(short.algo, k) == v for k, v in train.CPU_ALGO.items())
+    assert short.env.obs_type == "state" and short.env.impl is None  # None: MuJoCo C on a CPU
     assert (
         short.loop.eval_max_steps == train.CPU_EVAL_MAX_STEPS
-        and short.loop.log_every == train.CPU_TOTAL_STEPS // 8
+        and short.loop.eval_episodes == train.CPU_EVAL_EPISODES
+        and short.loop.log_every == train.CPU_TOTAL_STEPS // 10
+        and short.loop.eval_every == 0  # one evaluation, at the end
     )
     assert "notice: no accelerator found" in capsys.readouterr().out
     sized = train.cpu_default(args, {"--total-steps"})  # only the env count shrinks
     assert (
         sized.loop.num_envs == train.CPU_NUM_ENVS
         and sized.algo == args.algo
+        and sized.env == args.env
         and sized.loop.total_steps == 600_000
     )
     assert train.cpu_default(args, {"--num-envs"}) == args
+    pixels = train.cpu_default(args, {"--env.obs-type"})  # an observation the user chose stays
+    assert pixels.env.obs_type == "pixels"
     ppo = train.cpu_default(train.parse(["ppo"]), set())
     ppo.algo.check_loop(ppo.loop)  # PPO's minibatches still split the short run's iterations
 

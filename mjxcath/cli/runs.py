@@ -97,10 +97,11 @@ def env_of_eval(result: dict[str, Any]) -> dict[str, Any] | None:
     return None
 
 
-def make_env(env: Any, probe: str | None, num_envs: int) -> Any:
+def make_env(env: Any, probe: str | None, num_envs: int, training: bool = False) -> Any:
     """The env of a run: ``probe`` (``mjxcath.envs.probes``) if given, else the navigation env of ``env`` (a
-    ``NavConfig``) sized for ``num_envs`` parallel copies. A pixel ``imageprobe`` when ``env.obs_type`` is
-    ``pixels``, a ``{"pixels", "state"}`` one when it is ``both``."""
+    ``NavConfig``) sized for ``num_envs`` parallel copies (``training``: the training env, with its own episode
+    cap and staggered starts). A pixel ``imageprobe`` when ``env.obs_type`` is ``pixels``, a ``{"pixels",
+    "state"}`` one when it is ``both``."""
     if probe is not None:
         from mjxcath.envs.probes import make_probe
 
@@ -111,4 +112,4 @@ def make_env(env: Any, probe: str | None, num_envs: int) -> Any:
         return make_probe(probe)
     from mjxcath.envs import CatheterNavigation
 
-    return CatheterNavigation(dataclasses.replace(env, num_envs=num_envs))
+    return CatheterNavigation(dataclasses.replace(env, num_envs=num_envs), training=training)

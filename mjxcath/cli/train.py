@@ -38,7 +38,6 @@ from mjxcath.algos.ppo.config import PPOConfig
 from mjxcath.cli import process
 from mjxcath.cli.runs import RunRecord, make_env, read_run, write_run
 from mjxcath.envs import NavConfig
-from mjxcath.sim.presets import TRAINING_DEFAULT
 
 #: Subcommand name -> hyper-parameter class (the module ``mjxcath.algos.<name>`` trains it).
 ALGOS: dict[str, type] = {"ddpg": DDPGConfig, "ppo": PPOConfig}
@@ -47,8 +46,8 @@ AlgoConfig = Annotated[
     Annotated[DDPGConfig, tyro.conf.subcommand("ddpg")] | Annotated[PPOConfig, tyro.conf.subcommand("ppo")],
     tyro.conf.arg(name=""),
 ]
-#: The env a run trains on by default: the paper's task, from pixels, with the training simulation preset.
-TRAIN_ENV = NavConfig(phantom="arch1", obs_type="pixels", sim=TRAINING_DEFAULT)
+#: The env a run trains on by default: the paper's task (arch1, BCA), from pixels, with the training defaults.
+TRAIN_ENV = NavConfig()
 #: Flags ``--resume`` takes besides the run directory.
 RESUME_FLAGS = ("--resume", "--total-steps", "--progress-bar", "--no-progress-bar")
 
@@ -174,56 +173,53 @@ def resumed(args: TrainArgs, argv: Sequence[str]) -> TrainArgs:
     return saved
 
 
-CPU_NUM_ENVS = 4
-CPU_TOTAL_STEPS = 512
-CPU_EVAL_EPISODES = 4
-CPU_EVAL_MAX_STEPS = 100
-CPU_BATCH_SIZE = 32
-CPU_UPDATES_PER_ITERATION = 1
+#: The CPU default run: a short learning run from state observations on MuJoCo C (``impl="c"``).
+CPU_NUM_ENVS = 32
+CPU_TOTAL_STEPS = 30_000
+CPU_EVAL_EPISODES = 10
+CPU_EVAL_MAX_STEPS = 300
+CPU_ALGO = {"batch_size": 128, "replay_ratio": 0.125, "warmup_steps": 5_000, "learning_starts": 5_000}
 
 
 def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
-    """The run of a machine without an accelerator when the user did not size it: ``CPU_NUM_ENVS`` envs unless
-    ``--num-envs`` is given, and with neither ``--num-envs`` nor ``--total-steps`` a short run of
-    ``CPU_TOTAL_STEPS`` steps (a 2000-step evaluation episode or CNN updates on 1024 images take minutes on a
-    CPU: shorter evaluation, small batches, one DDPG update per iteration, warm-up within the run). Prints a
-    notice of what it changed."""
+    """The run of a machine without an accelerator when the user did not size it (neither ``--num-envs`` nor
+    ``--total-steps``): a short learning run that shows the reward moving within minutes. ``CPU_NUM_ENVS`` envs
+    for ``CPU_TOTAL_STEPS`` env steps from state observations (rendering and CNN updates on 1024 images take
+    seconds per step on a CPU) on MuJoCo C, DDPG's batch, replay ratio and warm-up (``CPU_ALGO``) or PPO's as
+    configured, and a final evaluation of ``CPU_EVAL_EPISODES`` episodes of at most ``CPU_EVAL_MAX_STEPS`` steps.
+    With only ``--total-steps`` given, just the env count shrinks. Prints a notice of what it changed."""
     import jax
 
     if jax.default_backend() != "cpu" or "--num-envs" in given:
         return args
     loop = dataclasses.replace(args.loop, num_envs=min(CPU_NUM_ENVS, args.loop.num_envs))
-    algo = args.algo
-    if "--total-steps" not in given:
+    algo, env = args.algo, args.env
+    short = "--total-steps" not in given
+    if short:
         total = CPU_TOTAL_STEPS
         loop = dataclasses.replace(
             loop,
             total_steps=total,
-            log_every=min(loop.log_every, total // 8),
+            log_every=min(loop.log_every, total // 10),
+            eval_every=0,
             eval_episodes=min(loop.eval_episodes, CPU_EVAL_EPISODES),
             eval_max_steps=min(loop.eval_max_steps, CPU_EVAL_MAX_STEPS),
         )
-        caps = {
-            "batch_size": CPU_BATCH_SIZE,
-            "updates_per_iteration": CPU_UPDATES_PER_ITERATION,
-            "warmup_steps": total // 4,
-            "learning_starts": total // 4,
-        }
         names = {f.name for f in dataclasses.fields(algo)}
-        algo = dataclasses.replace(
-            algo, **{k: min(getattr(algo, k), v) for k, v in caps.items() if k in names}
-        )
+        algo = dataclasses.replace(algo, **{k: v for k, v in CPU_ALGO.items() if k in names})
+        if args.probe is None and not any(g.startswith("--env.obs-type") for g in given):
+            env = dataclasses.replace(env, obs_type="state")
     print(
         f"notice: no accelerator found: --num-envs {loop.num_envs} --total-steps {loop.total_steps}"
         + (
-            ""
-            if "--total-steps" in given
-            else f" (a short run: {loop.eval_episodes} evaluation episodes of <= {loop.eval_max_steps} steps, "
-            f"batches <= {CPU_BATCH_SIZE}, <= {CPU_UPDATES_PER_ITERATION} DDPG update per iteration)"
+            f" --env.obs-type {env.obs_type} (a short learning run on MuJoCo C; evaluation at the end, "
+            f"{loop.eval_episodes} episodes of <= {loop.eval_max_steps} steps)"
+            if short
+            else ""
         )
         + "; pass --num-envs / --total-steps to choose"
     )
-    return dataclasses.replace(args, algo=algo, loop=loop)
+    return dataclasses.replace(args, algo=algo, loop=loop, env=env)
 
 
 def _exists(run_dir: str) -> bool:
@@ -257,7 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the envs first: nothing is written before the config and the env are known to work
     n_eval = args.loop.eval_episodes
     try:
-        env = make_env(args.env, args.probe, args.loop.num_envs)
+        env = make_env(args.env, args.probe, args.loop.num_envs, training=True)
         eval_env = (
             make_env(args.env, args.probe, n_eval) if n_eval > 0 else None
         )  # 0: no evaluation in training

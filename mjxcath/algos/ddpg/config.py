@@ -21,8 +21,8 @@ class DDPGConfig:
     updates (docs/ALGORITHMS.md: 8 updates per 1024 env steps left the critic starved)."""
     updates_per_iteration: int | None = None
     """Gradient steps per training iteration, overriding ``replay_ratio`` when set."""
-    batch_size: int = 1024
-    """Transitions per gradient step (tens of thousands are fine on a GPU)."""
+    batch_size: int = 256
+    """Transitions per gradient step."""
     replay_size: int = 1_000_000
     """Replay capacity in transitions (rounded down to a multiple of num_envs)."""
     replay_compact_pixels: bool = True
@@ -33,7 +33,7 @@ class DDPGConfig:
     """Env steps before the first gradient step."""
     gamma: float = 0.99
     """Discount."""
-    n_step: int = 1
+    n_step: int = 3
     """n of n-step returns (1 = one-step TD)."""
     tau: float = 0.005
     """Polyak factor: target <- (1 - tau) target + tau online."""
@@ -43,7 +43,7 @@ class DDPGConfig:
     """Adam learning rate of the critic."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip (0 = off)."""
-    actor_preact_penalty: float = 0.0
+    actor_preact_penalty: float = 1e-3
     """Coefficient c of ``c * mean(sum(u^2))`` over the actor's pre-tanh outputs u, added to its loss (0 = off):
     keeps the actor inside tanh's range where the critic's gradient still reaches it (docs/RESULTS.md: a
     saturated actor at |u| ~ 43 never recovered)."""
@@ -51,7 +51,7 @@ class DDPGConfig:
     """Rewards are multiplied by this in the critic target."""
     noise_type: str = "gaussian"
     """Exploration noise: gaussian | ou (Ornstein-Uhlenbeck, reset at episode ends)."""
-    noise_std: float = 0.1
+    noise_std: float = 0.2
     """Noise scale (Gaussian std, or OU sigma) of env 0."""
     noise_std_max: float = 0.0
     """If > noise_std: per-env noise scales spread linearly from noise_std (env 0) to this (last env)."""
@@ -63,22 +63,22 @@ class DDPGConfig:
     """Noise scale at the end of the linear noise schedule (None: constant ``noise_std``)."""
     noise_decay_steps: int = 0
     """Env steps over which the noise scale goes linearly from ``noise_std`` to ``noise_std_final``."""
-    twin_critics: bool = False
+    twin_critics: bool = True
     """TD3's clipped double Q: two critics, the target is the smaller of their target values."""
-    target_noise: float = 0.0
+    target_noise: float = 0.2
     """TD3's target policy smoothing: std of the Gaussian noise added to the target action (0 = off)."""
     target_noise_clip: float = 0.5
     """Clip of the target policy smoothing noise."""
-    actor_delay: int = 1
+    actor_delay: int = 2
     """Critic updates per actor (and target) update (TD3: 2)."""
-    augment_shift: int = 0
+    augment_shift: int = 4
     """Random-shift augmentation of image observations in sampled batches (DrQ): pad by this many pixels
     (edge replicate) and crop back at a random offset, per sample (0 = off)."""
     shared_encoder: bool = False
     """Actor uses the critic's encoder (no actor gradient into it); otherwise separate encoders."""
     actor_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     """Actor architecture (its encoder fields are replaced by the critic's when shared_encoder)."""
-    critic_network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    critic_network: NetworkConfig = dataclasses.field(default_factory=lambda: NetworkConfig(layer_norm=True))
     """Critic architecture."""
 
     def __post_init__(self) -> None:
