@@ -175,10 +175,22 @@ def resumed(args: TrainArgs, argv: Sequence[str]) -> TrainArgs:
 
 #: The CPU default run: a short learning run from state observations on MuJoCo C (``impl="c"``).
 CPU_NUM_ENVS = 32
-CPU_TOTAL_STEPS = 30_000
+CPU_TOTAL_STEPS = 40_000
 CPU_EVAL_EPISODES = 10
 CPU_EVAL_MAX_STEPS = 300
-CPU_ALGO = {"batch_size": 128, "replay_ratio": 0.125, "warmup_steps": 5_000, "learning_starts": 5_000}
+CPU_ALGO = {"batch_size": 128, "replay_ratio": 0.5, "warmup_steps": 4_000, "learning_starts": 4_000}
+#: What the end of a training run prints (the final evaluation).
+SUMMARY = (
+    "eval/success_rate",
+    "eval/success_seconds",
+    "eval/episode_reward",
+    "eval/episode_length",
+    "eval/distance",
+    "eval/wall_force",
+    "eval/head_outside_lumen_max",
+    "eval/critic_calibration",
+    "train/episode_reward",
+)
 
 
 def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
@@ -286,6 +298,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     finally:
         progress.close()
-    shown = {k: round(v, 4) for k, v in metrics.items() if k.startswith("eval/") and not k.endswith("_std")}
-    print(f"done: {run_dir}\n{json.dumps(shown, indent=1)}")
+    shown = {k: round(metrics[k], 4) for k in SUMMARY if k in metrics}
+    print(f"done: {run_dir} (every metric: {run_dir}/progress.csv)\n{json.dumps(shown, indent=1)}")
     return 0
