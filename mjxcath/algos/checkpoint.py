@@ -6,17 +6,24 @@ Layout of a run directory::
     runs/<name>/checkpoints/<step>/    # orbax StandardSave of the whole training-state pytree
 
 Orbax writes each checkpoint to a temporary folder and renames it when complete, so a run killed mid-save
-(SIGKILL) leaves only complete checkpoints behind; ``latest_checkpoint`` returns the newest complete one.
+(SIGKILL) leaves only complete checkpoints behind (and a temporary folder, removed when training goes on);
+``latest_checkpoint`` returns the newest complete one. A checkpoint damaged afterwards (a truncated file, a disk
+error) is skipped on restore for the newest one that reads back whole (``Checkpointer.restore``).
 Training states must be pytrees of arrays (use raw ``uint32`` PRNG keys, not typed keys).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import json
+import logging
 import os
+import sys
 import types
 import typing
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import jax
@@ -28,6 +35,8 @@ from mjxcath.fileio import atomic_open
 T = TypeVar("T")
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
+#: Where a training run moves checkpoints that cannot be read (``checkpoints.corrupt/<step>``).
+CORRUPT_SUFFIX = ".corrupt"
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
@@ -116,12 +125,45 @@ def _nonempty_leaves(tree: Any) -> dict[str, Any]:
     return {_leaf_key(i): leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if np.size(leaf) > 0}
 
 
-class Checkpointer:
-    """Saves/restores a training-state pytree under ``<run_dir>/checkpoints/<step>``."""
+class CheckpointError(RuntimeError):
+    """No checkpoint of a run could be restored (every candidate is named with the reason it was skipped)."""
 
-    def __init__(self, run_dir: str, max_to_keep: int | None = 3) -> None:
+
+@contextlib.contextmanager
+def _quiet_failed_reads() -> Iterator[None]:
+    """Keep a failed orbax read to its one exception: TensorStore's other failed reads end as asyncio tasks whose
+    exceptions nobody retrieves, each printed (pages of JSON) when collected. They are collected here, with
+    asyncio's logger and the unraisable-exception hook silenced for the duration."""
+    log = logging.getLogger("asyncio")
+    disabled, hook = log.disabled, sys.unraisablehook
+    log.disabled = True
+    sys.unraisablehook = lambda _: None
+    try:
+        yield
+    finally:
+        gc.collect()
+        log.disabled, sys.unraisablehook = disabled, hook
+
+
+def _reason(exc: BaseException) -> str:
+    """A one-line account of why a checkpoint could not be read (orbax/TensorStore messages run to pages)."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:200]}{'...' if len(text) > 200 else ''}"
+
+
+class Checkpointer:
+    """Saves/restores a training-state pytree under ``<run_dir>/checkpoints/<step>``.
+
+    ``writable=False`` opens the checkpoints only to read them (export, evaluation): nothing is cleaned up or
+    moved. A writable one (training) removes the temporary folders of saves that a kill interrupted."""
+
+    def __init__(self, run_dir: str, max_to_keep: int | None = 3, writable: bool = True) -> None:
         self.directory = os.path.abspath(os.path.join(run_dir, CHECKPOINT_DIR))
-        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+        self.corrupt_directory = self.directory + CORRUPT_SUFFIX
+        self.writable = writable
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=max_to_keep, create=writable, cleanup_tmp_directories=writable
+        )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
 
     def save(self, step: int, state: Any, wait: bool = True) -> None:
@@ -134,15 +176,70 @@ class Checkpointer:
         """The newest complete checkpoint's step, or None."""
         return self._manager.latest_step()
 
-    def restore(self, target: Any, step: int | None = None) -> Any:
-        """Restore checkpoint ``step`` (default: latest) into the structure/dtypes/shardings of ``target``."""
-        step = self.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+    def all_steps(self) -> list[int]:
+        """Steps of the complete checkpoints, oldest first."""
+        return sorted(self._manager.all_steps())
+
+    def _restore_step(self, target: Any, step: int) -> Any:
         leaves, treedef = jax.tree.flatten(target)
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(target))
-        saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
+        try:
+            saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
+        except Exception:
+            with _quiet_failed_reads():
+                raise
         return jax.tree.unflatten(treedef, [saved.get(_leaf_key(i), leaf) for i, leaf in enumerate(leaves)])
+
+    def restore(self, target: Any, step: int | None = None, log: Callable[[str], None] | None = None) -> Any:
+        """Restore checkpoint ``step`` into the structure/dtypes/shardings of ``target``.
+
+        ``step=None``: the newest checkpoint that reads back whole. A newer one that does not (truncated or
+        corrupt files) is skipped with a message through ``log`` (default: stderr) naming it and why; a writable
+        ``Checkpointer`` moves it to ``checkpoints.corrupt/<step>``, so the run saves that step afresh and the
+        broken one stays for inspection. ``CheckpointError`` when no checkpoint can be restored."""
+        log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        steps = self.all_steps()
+        if step is not None:
+            if int(step) not in steps:
+                raise CheckpointError(
+                    f"no checkpoint {step} in {self.directory}; checkpoints: {steps or 'none'}"
+                )
+            try:
+                return self._restore_step(target, int(step))
+            except Exception as exc:  # noqa: BLE001 (orbax/TensorStore raise bare Exceptions)
+                raise CheckpointError(
+                    f"checkpoint {step} in {self.directory} cannot be read: {_reason(exc)}"
+                ) from exc
+        if not steps:
+            raise CheckpointError(f"no checkpoint in {self.directory}")
+        skipped: list[str] = []
+        for s in reversed(steps):
+            try:
+                restored = self._restore_step(target, s)
+            except Exception as exc:  # noqa: BLE001
+                where = os.path.join(self.directory, str(s))
+                note = f"skipped checkpoint {s} ({where}): it cannot be read ({_reason(exc)})"
+                if self.writable:
+                    note += "; moved to " + self._quarantine(s)
+                log(f"warning: {note}")
+                skipped.append(f"{s}: {_reason(exc)}")
+                continue
+            if skipped:
+                log(f"restored checkpoint {s}, the newest one that reads back whole")
+            return restored
+        raise CheckpointError(f"no checkpoint in {self.directory} can be read: " + "; ".join(skipped))
+
+    def _quarantine(self, step: int) -> str:
+        """Move checkpoint ``step`` out of the manager's folder (to ``checkpoints.corrupt/``); returns where."""
+        os.makedirs(self.corrupt_directory, exist_ok=True)
+        dest = os.path.join(self.corrupt_directory, str(step))
+        n = 1
+        while os.path.exists(dest):
+            dest = os.path.join(self.corrupt_directory, f"{step}.{n}")
+            n += 1
+        os.replace(os.path.join(self.directory, str(step)), dest)
+        self._manager.reload()
+        return dest
 
     def close(self) -> None:
         """Wait for pending saves and release the manager."""
@@ -160,8 +257,11 @@ def latest_checkpoint(run_dir: str) -> int | None:
 
 
 def restore_checkpoint(run_dir: str, target: Any, step: int | None = None) -> Any:
-    """Restore checkpoint ``step`` (default latest) of ``run_dir`` into the structure of ``target``."""
-    ckpt = Checkpointer(run_dir, max_to_keep=None)
+    """Restore checkpoint ``step`` (default: the newest that reads back whole, see ``Checkpointer.restore``) of
+    ``run_dir`` into the structure of ``target``; nothing in the run directory is changed."""
+    if not os.path.isdir(os.path.join(run_dir, CHECKPOINT_DIR)):
+        raise CheckpointError(f"{run_dir} has no {CHECKPOINT_DIR}/ folder: no checkpoint to restore")
+    ckpt = Checkpointer(run_dir, max_to_keep=None, writable=False)
     try:
         return ckpt.restore(target, step)
     finally:
