@@ -27,7 +27,8 @@ PARAM_PREFIX = "p/"
 
 
 class PolicyFileError(ValueError):
-    """A file that is not a readable ``mjxcath-policy-v1`` policy."""
+    """A file that is not a readable ``mjxcath-policy-v1`` policy, or params that must not be written as one
+    (non-finite)."""
 
 
 def flatten_params(params: Any, prefix: str = "") -> dict[str, np.ndarray]:
@@ -58,14 +59,18 @@ def unflatten_params(flat: dict[str, np.ndarray]) -> dict[str, Any]:
 
 def write_policy(path: str, meta: dict[str, Any], params: Any) -> str:
     """Write ``meta`` (its ``format`` set here) and the params atomically; ``path`` may be a directory
-    (``<dir>/policy.npz``). Returns the path written."""
+    (``<dir>/policy.npz``). Returns the path written. Non-finite params are refused (``PolicyFileError``) and the
+    file, if any, is left as it was."""
     if os.path.isdir(path):
         path = os.path.join(path, "policy.npz")
     path = path if path.endswith(".npz") else path + ".npz"
     arrays = {PARAM_PREFIX + k: v for k, v in flatten_params(params).items()}
-    bad = [k for k, v in arrays.items() if not np.all(np.isfinite(v))]
+    bad = [k[len(PARAM_PREFIX) :] for k, v in arrays.items() if not np.all(np.isfinite(v))]
     if bad:
-        raise ValueError(f"refusing to write {path}: non-finite parameters in {bad[:3]}")
+        raise PolicyFileError(
+            f"refusing to write {path}: non-finite parameters in {', '.join(bad[:3])}"
+            + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+        )
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_open(path, "wb") as f:  # a reader never sees half a policy.npz
         np.savez(f, meta=np.array(json.dumps({**meta, "format": FORMAT})), **arrays)

@@ -96,3 +96,51 @@ def build_render_test_scene(
             body.add_site(name="head", pos=[0, 0, 0], size=[radius, 0, 0])
         parent = body
     return spec.compile()
+
+
+def corrupt_checkpoint(run_dir: str, step: int) -> None:
+    """Truncate every data file of checkpoint ``step`` of ``run_dir`` to a few bytes (a disk that lost them)."""
+    import os
+
+    root = os.path.join(run_dir, "checkpoints", str(step))
+    hit = 0
+    for folder, _, files in os.walk(root):
+        if os.path.basename(folder) == "d":
+            for name in files:
+                with open(os.path.join(folder, name), "r+b") as f:
+                    f.truncate(8)
+                hit += 1
+    assert hit, f"no data files under {root}"
+
+
+def read_tensorboard_scalars(tb_dir: str) -> dict[str, list[tuple[int, float]]]:
+    """The scalars TensorBoard shows for ``tb_dir``: ``{tag: [(step, value), ...]}`` in file order, with its
+    purge rule applied (a ``SessionLog.START`` event at step S hides earlier events at steps >= S)."""
+    import os
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    files = []
+    for name in sorted(os.listdir(tb_dir)):  # TensorBoard's order
+        if not name.startswith("events."):
+            continue
+        events = []
+        with open(os.path.join(tb_dir, name), "rb") as f:
+            while header := f.read(12):
+                (length,) = struct.unpack("<Q", header[:8])
+                data = f.read(length)
+                f.read(4)  # the data's crc
+                events.append(event_pb2.Event.FromString(data))
+        files.append(events)
+    shown: list[tuple[str, int, float]] = []
+    for events in files:
+        for ev in events:
+            if ev.HasField("session_log") and ev.session_log.status == ev.session_log.START:
+                shown = [s for s in shown if s[1] < ev.step]
+            for v in ev.summary.value:
+                shown.append((v.tag, int(ev.step), float(v.simple_value)))
+    out: dict[str, list[tuple[int, float]]] = {}
+    for tag, step, value in shown:
+        out.setdefault(tag, []).append((step, value))
+    return out

@@ -1,5 +1,6 @@
 """The training loop (``mjxcath.algos.loop``): the boundary rule, what happens at each boundary, resume and
-extension, on a stub learner that only counts (fast) and the progress bar's display."""
+extension, the finiteness guard and damaged checkpoints, on a stub learner that only counts (fast), and the
+progress bar's display."""
 
 from __future__ import annotations
 
@@ -14,9 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import struct
+from helpers import corrupt_checkpoint
 
-from mjxcath.algos import acting, loop
-from mjxcath.algos.checkpoint import latest_checkpoint, load_loop_config
+from mjxcath.algos import acting, guard, loop
+from mjxcath.algos.checkpoint import CheckpointError, latest_checkpoint, load_loop_config
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.logging import ProgressBar
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
@@ -190,3 +192,91 @@ def test_progress_bar_never_shows_nan() -> None:
     bar(30, {"train/episode_reward": math.nan})  # no episode ended since: the last value stays
     assert bar._post["episode_reward"] == "-1.25" and "nan" not in str(bar._post)
     bar.close()
+
+
+# ---- faults: non-finite training, damaged checkpoints ----
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Diverging(_Counter):
+    """``_Counter`` whose head bias becomes NaN from iteration ``nan_at`` on (or, with ``loss_only``, whose
+    reported loss does while the params stay finite)."""
+
+    nan_at: int = 9
+    loss_only: bool = False
+
+    def _iteration(self, ts: _State) -> tuple[_State, dict[str, jax.Array], jax.Array]:
+        ts, m, w = super()._iteration(ts)
+        bad = ts.iteration >= self.nan_at
+        m = {**m, "loss": jnp.where(bad, jnp.nan, 0.0)}
+        if not self.loss_only:
+            params = jax.tree_util.tree_map_with_path(
+                lambda p, x: jnp.where(bad, jnp.nan, x) if "head" in jax.tree_util.keystr(p) else x, ts.params
+            )
+            ts = ts.replace(params=params)
+        return ts, m, w
+
+
+def _train_diverging(run_dir: str, **kw: Any) -> tuple[list[tuple[int, dict[str, float]]], str]:
+    calls: list[tuple[int, dict[str, float]]] = []
+    run = dataclasses.replace(RUN, checkpoints_to_keep=2)
+    learner = _Diverging(BanditEnv(), run.num_envs, example_obs=np.zeros(2, np.float32), **kw)
+    with pytest.raises(guard.NonFiniteError) as exc:
+        loop.train(learner, run, run_dir=run_dir, progress_fn=lambda s, m: calls.append((s, m)))
+    assert exc.value.env_steps == 80 and exc.value.last_checkpoint == 64
+    return calls, str(exc.value)
+
+
+def test_a_non_finite_state_stops_the_run_and_saves_nothing(tmp_path: Any) -> None:
+    """NaN params from iteration 9 (env step 72): the chunk ending at 80 is reported and the run stops there;
+    the checkpoints at 32 and 64 stay (none of the NaN state: it cannot rotate them out), no policy.npz."""
+    run_dir = str(tmp_path / "run")
+    calls, msg = _train_diverging(run_dir)
+    assert "env step 80: non-finite train/loss = nan, params/params/head/bias" in msg
+    assert "the newest checkpoint, step 64, is the last finite state" in msg
+    assert [s for s, _ in calls] == [16, 32, 48, 64, 80] and math.isnan(calls[-1][1]["train/loss"])
+    assert _checkpoints(run_dir) == [32, 64] and not os.path.exists(os.path.join(run_dir, "policy.npz"))
+    learner = _Counter(BanditEnv(), RUN.num_envs, example_obs=np.zeros(2, np.float32))
+    restored = loop.restore_policy(learner, run_dir)[1]
+    assert _bias(restored) == pytest.approx(8.0, abs=0.02)  # the finite state of step 64
+
+
+def test_a_non_finite_loss_alone_stops_the_run(tmp_path: Any) -> None:
+    run_dir = str(tmp_path / "run")
+    msg = _train_diverging(run_dir, loss_only=True)[1]
+    assert "non-finite train/loss = nan." in msg  # the params are finite
+    assert _checkpoints(run_dir) == [32, 64] and not os.path.exists(os.path.join(run_dir, "policy.npz"))
+
+
+def test_resume_skips_a_damaged_checkpoint_for_the_newest_intact_one(
+    tmp_path: Any, capsys: pytest.CaptureFixture
+) -> None:
+    """Checkpoint 96 truncated on disk: the resume says it skipped it and why, moves it to checkpoints.corrupt/,
+    restores 64 and ends with the uninterrupted run's parameters; with every checkpoint damaged it stops with
+    ``CheckpointError`` naming each."""
+    run_dir = str(tmp_path / "run")
+    _, params = _train(run_dir)
+    corrupt_checkpoint(run_dir, 96)
+    calls, again = _train(run_dir, resume=True)
+    err = capsys.readouterr().err
+    assert (
+        "warning: skipped checkpoint 96" in err
+        and "cannot be read" in err
+        and "restored checkpoint 64" in err
+    )
+    assert [s for s, _ in calls] == [80, 96] and _bias(again) == _bias(params)
+    assert _checkpoints(run_dir) == [32, 64, 96]
+    assert os.listdir(os.path.join(run_dir, "checkpoints.corrupt")) == ["96"]
+    # reading a run (export, evaluation) skips a damaged checkpoint too, but moves nothing
+    corrupt_checkpoint(run_dir, 96)
+    learner = _Counter(BanditEnv(), RUN.num_envs, example_obs=np.zeros(2, np.float32))
+    assert _bias(loop.restore_policy(learner, run_dir)[1]) == pytest.approx(8.0, abs=0.02)
+    assert _checkpoints(run_dir) == [32, 64, 96] and "skipped checkpoint 96" in capsys.readouterr().err
+    with pytest.raises(CheckpointError, match="checkpoint 96 in .* cannot be read"):
+        loop.restore_policy(learner, run_dir, step=96)
+    with pytest.raises(CheckpointError, match=r"no checkpoint 50 in .*; checkpoints: \[32, 64, 96\]"):
+        loop.restore_policy(learner, run_dir, step=50)
+    for step in (32, 64):
+        corrupt_checkpoint(run_dir, step)
+    with pytest.raises(CheckpointError, match="no checkpoint in .* can be read: 96: .*; 64: .*; 32: "):
+        _train(run_dir, resume=True)

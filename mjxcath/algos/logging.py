@@ -6,6 +6,10 @@
   * ``CSVLogger``: one row per call in ``<run_dir>/progress.csv`` (columns grow as new keys appear);
   * ``TensorBoardLogger``: scalars in ``<run_dir>/tb`` via tensorboardX;
   * ``make_progress_fn``: all of them combined.
+
+Each has ``begin(step)``, which the training loop calls once before the first report with the env step the run
+starts or resumes from: the file loggers drop what they hold after it (a run killed after its last checkpoint
+logged steps its resume logs again), so ``progress.csv`` and TensorBoard hold each step once, in order.
 """
 
 from __future__ import annotations
@@ -65,6 +69,11 @@ class ProgressBar:
         self._bar.update(max(0, step - self._last))
         self._last = step
 
+    def begin(self, step: int) -> None:
+        """Start the bar at ``step``."""
+        self._bar.n = self._last = step
+        self._bar.refresh()
+
     def close(self) -> None:
         """Close the bar."""
         self._bar.close()
@@ -73,8 +82,10 @@ class ProgressBar:
 class CSVLogger:
     """Appends one row per call to ``<run_dir>/progress.csv``; rewrites the header when new keys appear.
 
-    ``resume_step``: the run goes on from its checkpoint at that step. Rows logged after it (by the interrupted
-    process, whose later state was lost) are dropped, since the resumed run logs those steps again, and ``time``
+    A run that goes on in a directory with a ``progress.csv`` (a resume, or a restart after a kill before the first
+    checkpoint) keeps only the rows up to the step it goes on from: ``begin(step)`` (or ``resume_step``) drops the
+    later rows, logged by the interrupted process whose state was lost, since the run logs those steps again; and
+    a row whose step is not after the last one drops the rows from that step on first, whoever calls. ``time``
     goes on from the last kept row: it is the training time behind each row across resumes (the time spent on the
     dropped rows, and between the interruption and the resume, is not counted)."""
 
@@ -83,21 +94,36 @@ class CSVLogger:
         self.path = os.path.join(run_dir, filename)
         self._rows: list[dict[str, float]] = []
         self._keys: list[str] = ["step", "time"]
-        self._time0 = 0.0
+        self._time0: float | None = None  # set by the first row this process logs (or begin)
         if os.path.exists(self.path):
             with open(self.path, newline="") as f:
                 reader = csv.DictReader(f)
                 self._keys = list(reader.fieldnames or self._keys)
-                self._rows = [{k: float(v) for k, v in r.items() if v not in ("", None)} for r in reader]
+                self._rows = [
+                    {k: float(v) for k, v in r.items() if k is not None and v not in ("", None)}
+                    for r in reader
+                ]
             if resume_step is not None:
-                kept = [r for r in self._rows if r.get("step", 0.0) <= resume_step]
-                self._time0 = max((r.get("time", 0.0) for r in kept), default=0.0)
-                if len(kept) != len(self._rows):
-                    self._rows = kept
-                    self._rewrite()
+                self._drop_after(resume_step)
         self._t0 = time.time()
 
+    def _drop_after(self, step: float) -> None:
+        """Keep the rows with ``step <= step``; the time goes on from the last of them."""
+        kept = [r for r in self._rows if r.get("step", 0.0) <= step]
+        self._time0 = max((r.get("time", 0.0) for r in kept), default=0.0)
+        if len(kept) != len(self._rows):
+            self._rows = kept
+            self._rewrite()
+
+    def begin(self, step: int) -> None:
+        """The run goes on from ``step``: drop the rows after it."""
+        self._drop_after(step)
+
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        if self._rows and step <= self._rows[-1].get("step", -math.inf):
+            self._drop_after(step - 1)  # a step logged again: the later state it came from was lost
+        if self._time0 is None:
+            self._time0 = max((r.get("time", 0.0) for r in self._rows), default=0.0)
         row = {"step": float(step), "time": self._time0 + time.time() - self._t0, **to_floats(metrics)}
         new = [k for k in row if k not in self._keys]
         self._rows.append(row)
@@ -119,14 +145,38 @@ class CSVLogger:
 
 
 class TensorBoardLogger:
-    """Scalars to ``<run_dir>/tb`` with tensorboardX (x axis = env steps)."""
+    """Scalars to ``<run_dir>/tb`` with tensorboardX (x axis = env steps).
+
+    A run that goes on where event files exist opens its writer with ``purge_step``: TensorBoard hides the earlier
+    files' events from that step on, so the steps a resumed run logs again are shown once. The purge step is the
+    step after ``begin(step)``'s, or else the first step logged."""
 
     def __init__(self, run_dir: str) -> None:
+        self.directory = os.path.join(run_dir, "tb")
+        self._writer: Any = None
+
+    def _open(self, purge_step: int) -> None:
         from tensorboardX import SummaryWriter
 
-        self._writer = SummaryWriter(os.path.join(run_dir, "tb"))
+        had_events = os.path.isdir(self.directory) and any(
+            n.startswith("events.") for n in os.listdir(self.directory)
+        )
+        # TensorBoard reads a folder's event files in name order, and tensorboardX names them by the second: a
+        # suffix in nanoseconds keeps two writers of one second apart and in order
+        self._writer = SummaryWriter(
+            self.directory,
+            purge_step=purge_step if had_events else None,
+            filename_suffix=f".{time.time_ns()}",
+        )
+
+    def begin(self, step: int) -> None:
+        """The run goes on from ``step``: events logged after it before are purged."""
+        if self._writer is None:
+            self._open(step + 1)
 
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        if self._writer is None:
+            self._open(step)
         for k, v in to_floats(metrics).items():
             if math.isfinite(v):  # NaN = not measured yet (e.g. no episode ended); the CSV keeps it
                 self._writer.add_scalar(k, v, step)
@@ -134,7 +184,8 @@ class TensorBoardLogger:
 
     def close(self) -> None:
         """Close the event file."""
-        self._writer.close()
+        if self._writer is not None:
+            self._writer.close()
 
 
 class MultiProgress:
@@ -146,6 +197,13 @@ class MultiProgress:
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
         for fn in self.fns:
             fn(step, metrics)
+
+    def begin(self, step: int) -> None:
+        """``begin(step)`` of the callbacks that have it."""
+        for fn in self.fns:
+            begin = getattr(fn, "begin", None)
+            if begin is not None:
+                begin(step)
 
     def close(self) -> None:
         """Close all callbacks."""

@@ -13,6 +13,13 @@ chunk ends at the next boundary, so a run resumed from a checkpoint (always at a
 chunks as an uninterrupted one and ends with bit-identical state. Each chunk end reports its ``train/*``
 metrics (plus ``eval/*`` at eval boundaries) through ``progress_fn(env_steps, metrics)``. The last iteration
 is every kind of boundary: it reports, evaluates, writes ``policy.npz`` and then the final checkpoint.
+
+Every chunk end is checked for non-finite losses and learner state (``mjxcath.algos.guard``) before anything
+else happens there: a run that diverges reports that chunk (so the log shows it) and stops with
+``guard.NonFiniteError``, evaluating, exporting and checkpointing nothing from it; the checkpoints on disk (all
+finite) stay, so a non-finite state can never rotate good checkpoints out. A resume restores the newest
+checkpoint that reads back whole (``checkpoint.Checkpointer.restore``) and tells the progress callbacks where the
+run goes on from (``progress_fn.begin(env_steps)``, if they have it: logs drop what the resumed run logs again).
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from typing import Any, Protocol
 import jax
 import jax.numpy as jnp
 
-from mjxcath.algos import acting, sharding
+from mjxcath.algos import acting, guard, sharding
 from mjxcath.algos.checkpoint import Checkpointer, restore_checkpoint, save_config
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.evaluation import make_evaluator
@@ -228,13 +235,17 @@ def train(
       run_dir: where ``config.json`` (algorithm and loop configs merged into what the file holds),
         ``checkpoints/`` and ``policy.npz`` go (None: nothing is written).
       progress_fn: called ``(env_steps, metrics)`` at every chunk end with ``train/*`` floats, and ``eval/*``
-        ones at eval boundaries.
+        ones at eval boundaries; its ``begin(env_steps)``, if it has one, first, with the step the run starts
+        or resumes from.
       eval_env: env of the deterministic evaluation (default the training env).
       resume: continue from the newest checkpoint in ``run_dir`` if there is one; the run ends with the same
         state as an uninterrupted one. A finished run resumed with a larger ``total_steps`` goes on.
     Returns:
       ``(policy_params, metrics)``: host params of ``PolicyNetwork(learner.policy_network,
       learner.policy_output_size)`` and the last value of every metric reported.
+    Raises:
+      guard.NonFiniteError: a loss or the learner's state stopped being finite (nothing saved from it).
+      checkpoint.CheckpointError: ``resume`` and none of the run's checkpoints can be read.
     """
     s = learner.steps_per_iteration
     ts = jax.jit(learner.init)(jax.random.PRNGKey(loop.seed))
@@ -259,12 +270,23 @@ def train(
         evaluator = make_evaluator(eval_env or learner.env, apply, loop.eval_episodes, loop.eval_max_steps)
     eval_key = jax.random.PRNGKey(loop.seed + 1)  # evaluation never draws from the training rng
     it = start = int(ts.iteration)
+    begin = getattr(progress_fn, "begin", None)
+    if begin is not None:
+        begin(start * s)  # the env steps the run goes on from (0: from scratch)
+    state_check = guard.make_state_check(learner.data_parallel_axes)
     metrics: dict[str, float] = {}
     try:
         for end in chunk_plan(loop, s, start):
             ts, m = chunk_fn(ts, jnp.int32(end.iteration - it))
             it = end.iteration
             report = to_floats(m)
+            bad = guard.check(state_check, ts, report)
+            if bad:  # report the chunk (the log shows the divergence), then stop before saving anything
+                if progress_fn is not None:
+                    progress_fn(end.env_steps, report)
+                raise guard.NonFiniteError(
+                    end.env_steps, bad, ckpt.latest_step() if ckpt is not None else None, run_dir
+                )
             if evaluator is not None and end.evaluate:
                 params = learner.policy_params(ts)
                 report |= to_floats(evaluator(params, jax.random.fold_in(eval_key, end.env_steps)))

@@ -252,7 +252,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     import jax
 
     from mjxcath.algos import get_algo
+    from mjxcath.algos.checkpoint import CheckpointError
+    from mjxcath.algos.guard import NonFiniteError
     from mjxcath.algos.logging import make_progress_fn
+    from mjxcath.policy_file import PolicyFileError
 
     # the envs first: nothing is written before the config and the env are known to work
     n_eval = args.loop.eval_episodes
@@ -288,6 +291,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             eval_env=eval_env,
             resume=bool(args.resume),
         )
+    except (NonFiniteError, CheckpointError, PolicyFileError) as exc:
+        raise SystemExit(f"mjxcath-train: {exc}") from None
     finally:
         progress.close()
     shown = {k: round(v, 4) for k, v in metrics.items() if k.startswith("eval/") and not k.endswith("_std")}
