@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from helpers import poison_qvel, tiny_env
 
+from mjxcath.algos import acting
+
 B = 3
 
 
@@ -66,8 +68,10 @@ def test_step_truncates_and_autoresets_without_retracing(env, fns):
     np.testing.assert_array_equal(dones[:, 0], [0, 0, 0, 1, 0, 0, 0, 1, 0])
     np.testing.assert_array_equal(truncs, dones)  # no success possible in 4 steps: every end is a time-out
     np.testing.assert_array_equal(steps[:, 0], [1, 2, 3, 0, 1, 2, 3, 0, 1])
-    # the reward is eq. (1): minus the head-target distance
-    np.testing.assert_allclose(np.asarray(s.reward), -np.asarray(s.metrics["distance"]), rtol=1e-6)
+    # the reward is eq. (1): minus the distance of the step's head (before any reset) to the target, computed here
+    dist = np.linalg.norm(np.asarray(s.info["final_head"]) - np.asarray(env.target_pos), axis=-1)
+    assert np.all(dist > env.config.delta)  # no success in these steps: the reward is -distance throughout
+    np.testing.assert_allclose(np.asarray(s.reward), -dist, rtol=1e-5)
     assert np.all(np.isfinite(np.asarray(s.obs)))
 
 
@@ -105,6 +109,11 @@ def test_nan_action_replaced_and_counted(env, fns):
     # a non-finite entry acts as 0: the same step as with the zeroed action
     zeroed = step(s, jnp.array([[0.0, 0.0], [0.3, 0.0], [0.3, 0.0]], jnp.float32))
     np.testing.assert_array_equal(np.asarray(out.data.qpos), np.asarray(zeroed.data.qpos))
+    # what a learner records as taken (acting.applied_action): the zeroed action, clipped to [-1, 1]
+    big = jnp.array([[jnp.nan, 3.0], [-2.0, jnp.inf], [0.3, 0.0]], jnp.float32)
+    applied = acting.applied_action(env, big)
+    np.testing.assert_array_equal(np.asarray(applied), np.float32([[0.0, 1.0], [-1.0, 0.0], [0.3, 0.0]]))
+    np.testing.assert_array_equal(np.asarray(step(s, big).data.qpos), np.asarray(step(s, applied).data.qpos))
 
 
 def test_diverged_env_is_reset_without_touching_others(env, fns):

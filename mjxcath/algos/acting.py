@@ -35,6 +35,13 @@ def batched_step(env: Env, state: State, action: jax.Array) -> State:
     return jax.vmap(env.step)(state, action)
 
 
+def applied_action(env: Env, action: jax.Array) -> jax.Array:
+    """The actions ``env`` applies for a batch ``action (E, A)``: what replay should store as taken (a
+    navigation env zeroes non-finite entries and clips to [-1, 1]; ``Env.applied_action``)."""
+    fn = getattr(env, "applied_action", None)
+    return action if fn is None else jax.vmap(fn)(action)
+
+
 def true_next_obs(state: State) -> PyTree:
     """The observation a transition led to: ``info["final_obs"]`` where done, else ``obs``."""
     final = state.info.get("final_obs", state.obs)

@@ -49,6 +49,12 @@ class Env:
         """Advance one control step; auto-resets ended episodes."""
         raise NotImplementedError
 
+    def applied_action(self, action: jax.Array) -> jax.Array:
+        """The action ``step`` applies for ``action`` (one env's, ``(A,)``): what a learner should record as taken.
+        The base env applies it as given; envs that sanitise actions (zero non-finite entries, clip to [-1, 1])
+        override this and use it in ``step``."""
+        return action
+
     @property
     def action_size(self) -> int:
         """Length of the (continuous, [-1, 1]) action vector."""

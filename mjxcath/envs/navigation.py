@@ -284,7 +284,7 @@ class CatheterNavigation(Env):
         """One control step (``substeps`` physics steps with the same control), then auto-reset if done."""
         action = self._check_action(action)
         finite = jnp.all(jnp.isfinite(action))
-        action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
+        action = self.applied_action(action)
         d = self.physics.step(state.data, action)
         ro = self.physics.readout(d)
 
@@ -336,6 +336,10 @@ class CatheterNavigation(Env):
             info["render_state"] = jnp.where(done, reset_render_state, render_state)
             info["final_render_state"] = render_state
         return State(data=data, obs=next_obs, reward=reward, done=f32(done), metrics=metrics, info=info)
+
+    def applied_action(self, action: jax.Array) -> jax.Array:
+        """The action a step applies: non-finite entries zeroed, then clipped to [-1, 1]."""
+        return jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
 
     # ------------------------------------------------------------------ pieces
     def _check_action(self, action: Any) -> jax.Array:

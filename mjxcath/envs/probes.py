@@ -128,10 +128,14 @@ class PointMassEnv(Env):
         metrics = {k: zero for k in ("success", "distance", "wall_force", "max_contact_force")}
         return State(None, obs, zero, zero, metrics, info)
 
+    def applied_action(self, action: jax.Array) -> jax.Array:
+        """The action a step applies: clipped to [-1, 1]."""
+        return jnp.clip(action, -1.0, 1.0)
+
     def step(self, state: State, action: jax.Array) -> State:
         """Move, reward, end on success or time-out, auto-reset."""
         info = state.info
-        wanted = info["pos"] + self.speed * jnp.clip(action, -1.0, 1.0)
+        wanted = info["pos"] + self.speed * self.applied_action(action)
         pos = jnp.clip(wanted, -1.0, 1.0)
         push = jnp.linalg.norm(wanted - pos)
         dist = jnp.linalg.norm(pos - info["goal"])

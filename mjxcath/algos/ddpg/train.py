@@ -180,7 +180,7 @@ class Learner:
             action, noise = self.explore_action(ts, s, noise, k)
             nxt = acting.batched_step(self.env, s, action)
             noise = noise * (1.0 - nxt.done)[:, None]  # OU restarts with each episode
-            tr = acting.make_transition(self.codec, s, action, nxt)
+            tr = acting.make_transition(self.codec, s, acting.applied_action(self.env, action), nxt)
             return (nxt, noise, acting.update_episode_stats(stats, nxt)), tr
 
         keys = jax.random.split(key, self.config.unroll_length)
