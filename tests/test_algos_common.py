@@ -225,8 +225,9 @@ def test_evaluation_with_known_policies() -> None:
     env = PointMassEnv(episode_length=20)
     idle = make_evaluator(env, lambda p, obs: jnp.zeros((obs.shape[0], 2)), num_episodes=8, max_steps=100)
     m = idle(None, jax.random.PRNGKey(0))
-    # starting >= 0.1 away is possible but not certain; an idle policy either succeeds at once or times out
-    assert float(m["eval/episode_length"]) <= 20.0
+    # an idle policy either succeeds on its first step (a start within the success radius) or times out at 20
+    rate = float(m["eval/success_rate"])
+    np.testing.assert_allclose(float(m["eval/episode_length"]), rate * 1 + (1 - rate) * 20, rtol=1e-6)
     np.testing.assert_allclose(
         float(m["eval/episode_seconds"]), float(m["eval/episode_length"]) * env.dt, rtol=1e-6
     )

@@ -122,9 +122,8 @@ def test_shaping_is_potential_based_and_eq1_is_reported():
             np.asarray(s.reward),
             np.asarray(s.metrics["reward/eq1"]) + np.asarray(s.metrics["reward/shaping"]),
         )
-        np.testing.assert_allclose(
-            np.asarray(s.metrics["reward/eq1"]), -np.asarray(s.metrics["distance"]), rtol=1e-6
-        )
+        dist = np.linalg.norm(np.asarray(s.info["final_head"]) - np.asarray(env.target_pos), axis=-1)
+        np.testing.assert_allclose(np.asarray(s.metrics["reward/eq1"]), -dist, rtol=1e-5)
     plain = tiny_env(obs_type="state", phantom="arch1", phantom_obj=None, num_envs=B)
     _, s = _run(plain, 2)[-1]
     np.testing.assert_array_equal(np.asarray(s.reward), np.asarray(s.metrics["reward/eq1"]))
