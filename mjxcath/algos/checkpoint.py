@@ -129,20 +129,40 @@ class CheckpointError(RuntimeError):
     """No checkpoint of a run could be restored (every candidate is named with the reason it was skipped)."""
 
 
+def _closed_loop_callback(unraisable: Any) -> bool:
+    """Whether an unraisable exception is a TensorStore read finishing after orbax closed its event loop."""
+    exc = unraisable.exc_value
+    return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+
+
+def _install_closed_loop_filter() -> None:
+    """Drop (only) ``_closed_loop_callback`` exceptions from ``sys.unraisablehook`` from now on: the reads of a
+    checkpoint that failed to restore keep finishing in TensorStore's threads, each then printing a traceback."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_mjxcath_filter", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if not _closed_loop_callback(unraisable):
+            previous(unraisable)
+
+    hook._mjxcath_filter = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+
+
 @contextlib.contextmanager
 def _quiet_failed_reads() -> Iterator[None]:
     """Keep a failed orbax read to its one exception: TensorStore's other failed reads end as asyncio tasks whose
-    exceptions nobody retrieves, each printed (pages of JSON) when collected. They are collected here, with
-    asyncio's logger and the unraisable-exception hook silenced for the duration."""
+    exceptions nobody retrieves, each printed (pages of JSON) when collected. They are collected here with
+    asyncio's logger silenced, and reads that finish later are kept quiet (``_install_closed_loop_filter``)."""
     log = logging.getLogger("asyncio")
-    disabled, hook = log.disabled, sys.unraisablehook
+    disabled = log.disabled
     log.disabled = True
-    sys.unraisablehook = lambda _: None
     try:
         yield
     finally:
         gc.collect()
-        log.disabled, sys.unraisablehook = disabled, hook
+        log.disabled = disabled
 
 
 def _reason(exc: BaseException) -> str:
@@ -183,6 +203,7 @@ class Checkpointer:
     def _restore_step(self, target: Any, step: int) -> Any:
         leaves, treedef = jax.tree.flatten(target)
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(target))
+        _install_closed_loop_filter()  # before: a failed read's siblings may finish while it raises
         try:
             saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
         except Exception:
