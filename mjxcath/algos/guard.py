@@ -49,8 +49,8 @@ class NonFiniteError(FloatingPointError):
         super().__init__(
             f"training{where} stopped at env step {env_steps}: non-finite {shown}. Nothing was saved from this "
             f"state: {kept}, and no policy.npz was written from it. The run is deterministic, so resuming it "
-            "repeats the divergence: lower the learning rates (or enable max_grad_norm / a reward scale) and "
-            "start a new run"
+            "repeats the divergence: lower the learning rates, clip the gradients (max_grad_norm) or scale the "
+            "rewards down, and start a new run"
         )
 
 

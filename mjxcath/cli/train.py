@@ -35,7 +35,7 @@ from mjxcath.algos.checkpoint import config_from_dict, config_to_dict, latest_ch
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg.config import DDPGConfig
 from mjxcath.algos.ppo.config import PPOConfig
-from mjxcath.cli import process
+from mjxcath.cli import checks, process
 from mjxcath.cli.runs import RunRecord, make_env, read_run, write_run
 from mjxcath.envs import NavConfig
 from mjxcath.sim.presets import TRAINING_DEFAULT
@@ -226,6 +226,32 @@ def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
     return dataclasses.replace(args, algo=algo, loop=loop)
 
 
+def check(args: TrainArgs) -> None:
+    """Everything about the options that can be checked before work starts (``ValueError`` naming the option):
+    every number finite and in range (``checks.check_options``), the algorithm against the run settings, the
+    run name, the env's phantom, target and sim preset, and the device count."""
+    checks.check_options(args.algo)
+    checks.check_options(args.loop)
+    checks.check_options(args.env, "env.")
+    args.algo.check_loop(args.loop)
+    name = os.path.basename(args.run_dir)
+    if not args.resume and (not name or name in (".", "..") or (args.name and os.sep in args.name)):
+        raise ValueError(
+            f"--name {args.name!r} must be a plain directory name (no {os.sep!r}, not '.' or '..')"
+        )
+    if args.probe is None:
+        checks.check_env(args.env)
+    check_devices(args.loop)
+
+
+def check_devices(loop: LoopConfig) -> None:
+    """``--num-devices`` names devices this machine has, and the env batch splits evenly across them."""
+    if loop.num_devices != 1:
+        from mjxcath.algos import sharding
+
+        sharding.check_divisible(loop.num_envs, sharding.resolve_num_devices(loop.num_devices))
+
+
 def _exists(run_dir: str) -> bool:
     return os.path.isdir(run_dir) and bool(os.listdir(run_dir))
 
@@ -235,19 +261,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     process.setup(gl="egl")
     args = parse(argv)
-    if args.resume:
-        args = resumed(args, argv)
-    else:
-        args = cpu_default(args, given_flags(argv))
-        if _exists(args.run_dir) and not args.overwrite:
-            raise SystemExit(
-                f"mjxcath-train: {args.run_dir} exists: --resume {args.run_dir} continues that run, --overwrite "
-                "starts it again from scratch, --name gives this one another name"
-            )
     try:
-        args.algo.check_loop(args.loop)
+        check_devices(args.loop)  # before the CPU default shrinks the env batch
+        args = resumed(args, argv) if args.resume else cpu_default(args, given_flags(argv))
+        check(args)
     except ValueError as exc:
         raise SystemExit(f"mjxcath-train: {exc}") from None
+    if not args.resume and _exists(args.run_dir) and not args.overwrite:
+        raise SystemExit(
+            f"mjxcath-train: {args.run_dir} exists: --resume {args.run_dir} continues that run, --overwrite "
+            "starts it again from scratch, --name gives this one another name"
+        )
 
     import jax
 
