@@ -24,6 +24,8 @@ from mjxcath.fileio import atomic_open
 
 FORMAT = "mjxcath-policy-v1"
 PARAM_PREFIX = "p/"
+#: Entries every policy's meta record has.
+REQUIRED_META = ("network", "action_size", "output_size", "obs_spec")
 
 
 class PolicyFileError(ValueError):
@@ -78,10 +80,15 @@ def write_policy(path: str, meta: dict[str, Any], params: Any) -> str:
 
 
 def read_policy(path: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(meta, {param path: float32 array})`` of a policy file; ``PolicyFileError`` names what is wrong."""
+    """``(meta, {param path: float32 array})`` of a policy file; ``PolicyFileError`` names what is wrong (no such
+    file, not an npz, no or a foreign meta record, missing meta entries, no or non-finite parameters)."""
     if not os.path.isfile(path):
         raise PolicyFileError(
             f"{path}: no such policy file (expected a policy.npz written by mjxcath-export)"
+        )
+    if not zipfile.is_zipfile(path):
+        raise PolicyFileError(
+            f"{path}: not an npz archive (a policy.npz is a zip of arrays); damaged or another file"
         )
     try:
         with np.load(path, allow_pickle=False) as f:
@@ -95,8 +102,17 @@ def read_policy(path: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         if isinstance(e, PolicyFileError):
             raise
         raise PolicyFileError(f"{path}: not a readable policy file ({type(e).__name__}: {e})") from e
-    if meta.get("format") != FORMAT:
-        raise PolicyFileError(f"{path}: not an {FORMAT} file (format {meta.get('format')!r})")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise PolicyFileError(f"{path}: not an {FORMAT} file (format {found!r})")
+    missing = [k for k in REQUIRED_META if k not in meta]
+    if missing:
+        raise PolicyFileError(f"{path}: its meta record lacks {missing}: not a policy mjxcath-export wrote")
+    if not flat:
+        raise PolicyFileError(f"{path}: holds no parameters")
+    bad = [k for k, v in flat.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise PolicyFileError(f"{path}: non-finite parameters in {', '.join(bad[:3])}")
     return meta, flat
 
 

@@ -7,8 +7,10 @@
 SOURCE: a run directory (its ``policy.npz``; algo and env from its ``config.json``) or a ``policy.npz``. The env
 is the one the policy was trained on, as ``policy.npz`` records it (else the run's ``config.json``; a bare policy
 file without one: the training default, ``mjxcath.cli.train.TRAIN_ENV``); ``--env.<field> VALUE`` flags
-(``NavConfig`` fields) override it. Each policy is loaded and checked (file, observation type) before any env is
-built, and its observation shapes are checked against the env before the rollout.
+(``NavConfig`` fields) override it, and a line says which env each source is evaluated on and what the flags
+changed. Everything is checked before any env is built: the options (``--episodes``, ``--max-steps``, ``--chunk``,
+... >= 1), each policy file (readable, finite, its parameters fitting its network in one forward pass), the env
+config (phantom, target and sim preset exist) and the policy's observation shapes against the env config's.
 Writes ``OUT.json`` (per-episode numbers, summary, command, wall time) and ``OUT.md`` (Table III layout); OUT
 defaults to SOURCE_DIR/eval (``scripts/table3.py`` reads a run's ``eval.json``).
 Several sources of one env are evaluated in one batch of sources x episodes envs, each policy in its own copy of
@@ -39,10 +41,12 @@ from typing import Annotated, Any, Literal
 import tyro
 
 from mjxcath.algos.checkpoint import config_from_dict
-from mjxcath.cli import process
+from mjxcath.cli import checks, process
 from mjxcath.cli.runs import RunRecord, make_env, read_run
 from mjxcath.cli.train import TRAIN_ENV
 from mjxcath.envs import NavConfig
+from mjxcath.fileio import atomic_open
+from mjxcath.policy_file import PolicyFileError
 from mjxcath.provenance import commit as git_commit
 
 PROG = "mjxcath-eval"
@@ -87,6 +91,16 @@ class EvalArgs:
     """npz of the pictured episodes' frames/qpos/head (re-rendering)."""
     note: str = ""
     """Free text written into the Markdown file."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "chunk", "strip_frames", "gif_frames"):
+            value = getattr(self, name)
+            if value < 1:
+                raise ValueError(f"{checks.flag('', name)} must be >= 1, got {value}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(
+                f"--max-steps must be >= 1 (leave it out for the env's max_episode_steps), got {self.max_steps}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,28 +153,78 @@ def resolve(args: EvalArgs, source: str, overrides: dict[str, Any]) -> Source:
             record = read_run(run_dir)
         except FileNotFoundError:
             record = None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise _fail(f"{run_dir}/config.json cannot be read: {type(exc).__name__}: {exc}") from None
         if record is not None and record.probe is not None:
             raise _fail(
                 f"{run_dir} was trained on the {record.probe} probe; evaluation runs the navigation env"
             )
     try:
         meta = et.read_meta(policy)
-    except (ValueError, OSError, KeyError) as exc:
-        raise _fail(f"{policy} is not a readable policy.npz ({exc})") from None
-    recorded = meta.get("env") or (record.env if record is not None else None)
+    except PolicyFileError as exc:
+        raise _fail(f"not a readable policy.npz: {exc}") from None
+    if meta.get("env"):
+        recorded, origin = meta["env"], f"the env {policy} records"
+    elif record is not None and record.env is not None:
+        recorded, origin = record.env, f"the env of {run_dir}/config.json"
+    else:
+        recorded, origin = None, "the training default env (the policy records none)"
     try:
         base = TRAIN_ENV if recorded is None else config_from_dict(NavConfig, recorded)
         env = dataclasses.replace(base, **overrides)
     except (TypeError, ValueError) as exc:
         raise _fail(f"{source}: its env config does not make a NavConfig: {exc}") from None
+    changed = {k: v for k, v in overrides.items() if getattr(base, k) != v}
+    print(
+        f"{source}: evaluating on {origin} (sim {base.sim!r}, phantom {base.phantom!r})"
+        + "".join(
+            f"; {checks.flag('env.', k)} {v!r} overrides its {getattr(base, k)!r}" for k, v in changed.items()
+        )
+    )
+    try:
+        checks.check_env(env)
+    except ValueError as exc:
+        raise _fail(f"{source}: {exc}") from None
     wanted = et.obs_type_of(meta)
     if env.obs_type != wanted:
         raise _fail(
             f"{policy} observes {wanted!r} but the env config gives obs_type {env.obs_type!r}"
             + (" (--env.obs-type overrides it)" if "obs_type" in overrides else "")
         )
+    spec = {k: tuple(v["shape"]) for k, v in meta["obs_spec"].items()}
+    have = checks.observation_shapes(env)
+    if spec != have:
+        raise _fail(
+            f"{policy} takes observations {spec}, the env config gives {have} (--env.image-size, "
+            "--env.frame-stack, --env.proprio, --env.sim and --env.phantom set them)"
+        )
     algo = args.algo or (record.algo if record is not None else None) or "policy"
     return Source(policy, meta, env, algo, run_dir)
+
+
+def check_policy(src: Source, loaded: tuple[Any, Any, Any], mode: str) -> None:
+    """One forward pass of the loaded policy on a zero observation of its spec: parameters that do not fit the
+    network its meta records fail here, in a second, not in the rollout's compilation."""
+    import jax
+    import numpy as np
+
+    apply, params, meta = loaded
+    obs = {
+        k: np.zeros((1, *v["shape"]), np.dtype(v.get("dtype", "float32")))
+        for k, v in meta["obs_spec"].items()
+    }
+    batch = obs if meta.get("dict_obs") else next(iter(obs.values()))
+    try:
+        out = apply(params, batch, jax.random.PRNGKey(0))
+    except Exception as exc:  # noqa: BLE001 (flax reports a mismatch as any of several errors)
+        msg = " ".join(str(exc).split())[:300]
+        raise _fail(
+            f"{src.policy}: its parameters do not fit the network its meta records ({type(exc).__name__}: {msg})"
+        ) from None
+    if np.shape(out) != (1, int(meta["action_size"])):
+        raise _fail(f"{src.policy}: gives actions of shape {np.shape(out)[1:]}, not ({meta['action_size']},)")
+    if mode == "deterministic" and not np.all(np.isfinite(np.asarray(out))):
+        raise _fail(f"{src.policy}: gives non-finite actions on a zero observation")
 
 
 def check_obs_shapes(src: Source, env: Any) -> None:
@@ -229,6 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         loaded = [et.load_policy(sources[i].policy, mode) for i, mode in entries]
     except ValueError as exc:
         raise _fail(str(exc)) from None
+    for (i, mode), one in zip(entries, loaded, strict=True):
+        check_policy(sources[i], one, mode)
     t_start = time.time()
     env = make_env(first.env, None, k * args.episodes)
     for s in sources:
@@ -237,7 +303,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy_apply, params, _ = loaded[0]
     else:
         policy_apply, params = et.combine_policies([(a, p) for a, p, _ in loaded], args.episodes)
-    max_steps = args.max_steps or int(first.env.max_episode_steps)
+    max_steps = int(first.env.max_episode_steps) if args.max_steps is None else args.max_steps
     cfg = et.RolloutConfig(
         num_episodes=args.episodes,
         max_steps=max_steps,
@@ -301,7 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     table = et.markdown_table(rows)
     if k > 1 and args.out:
-        with open(args.out + ".md", "w") as f:
+        with atomic_open(args.out + ".md") as f:
             body = "\n".join(
                 f"- row {j + 1}: `{args.source[i]}`, {mode} policy" for j, (i, mode) in enumerate(entries)
             )
@@ -457,7 +523,7 @@ def write_result(
         "notes": notes,
     }
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out + ".json", "w") as f:
+    with atomic_open(out + ".json") as f:  # a reader (scripts/table3.py) sees the old result or the new one
         json.dump(et.finite_or_none(result), f, indent=1)
     md = [
         f"# Evaluation of `{header['policy']}`",
@@ -486,6 +552,6 @@ def write_result(
         md += ["", args.note]
     if media:
         md += ["", "Pictures:", *[f"- `{m}`" for m in media]]
-    with open(out + ".md", "w") as f:
+    with atomic_open(out + ".md") as f:
         f.write("\n".join(md) + "\n")
     print(f"wrote {out}.json, {out}.md" + (f", {len(media)} pictures" if media else ""))

@@ -5,7 +5,9 @@
 
 Rebuilds the run's env from its ``config.json``, restores the checkpoint (newest by default) through the
 algorithm package's ``restore_policy(run_dir, env, step)`` and writes the file with the env's ``NavConfig`` in its
-meta. ``--check`` compares the numpy policy's actions on the env's first observation with the JAX policy's.
+meta. ``--check`` compares the numpy policy's actions on the env's first observation with the JAX policy's. A run
+without readable checkpoints, a missing ``--step`` or non-finite parameters end with one line saying so (the
+newest checkpoint that cannot be read is skipped, with a message, for the one before it).
 """
 
 from __future__ import annotations
@@ -47,21 +49,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     import numpy as np
 
     from mjxcath.algos import get_algo
+    from mjxcath.algos.checkpoint import CheckpointError
     from mjxcath.algos.export import export_policy
     from mjxcath.algos.loop import env_record, make_policy_apply
     from mjxcath.numpy_policy import NumpyPolicy
+    from mjxcath.policy_file import PolicyFileError
 
     try:
         record = read_run(args.run_dir)
         nav = TRAIN_ENV if record.env is None else config_from_dict(NavConfig, record.env)
-    except (OSError, TypeError, ValueError) as exc:
+        algo = get_algo(record.algo)
+    except (OSError, KeyError, TypeError, ValueError) as exc:
         raise SystemExit(f"mjxcath-export: cannot read the run {args.run_dir}: {exc}") from None
-    env = make_env(nav, record.probe, 1)
-    network, params, output_size = get_algo(record.algo).restore_policy(args.run_dir, env, args.step)
+    try:
+        env = make_env(nav, record.probe, 1)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SystemExit(f"mjxcath-export: cannot build the env of {args.run_dir}: {exc}") from None
+    try:
+        network, params, output_size = algo.restore_policy(args.run_dir, env, args.step)
+    except CheckpointError as exc:
+        raise SystemExit(f"mjxcath-export: {exc}") from None
     obs = jax.tree.map(np.asarray, jax.jit(env.reset)(jax.random.PRNGKey(0)).obs)
-    out = export_policy(
-        args.out or args.run_dir, network, params, env.action_size, obs, output_size, env=env_record(env)
-    )
+    try:
+        out = export_policy(
+            args.out or args.run_dir, network, params, env.action_size, obs, output_size, env=env_record(env)
+        )
+    except PolicyFileError as exc:
+        raise SystemExit(f"mjxcath-export: {exc}") from None
     print(f"wrote {out}")
     if args.check:
         batch = jax.tree.map(lambda x: x[None], obs)

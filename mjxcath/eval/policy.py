@@ -13,7 +13,14 @@ import jax
 import jax.numpy as jnp
 
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
-from mjxcath.policy_file import has_distribution, obs_type_of, read_meta, read_policy, unflatten_params
+from mjxcath.policy_file import (
+    PolicyFileError,
+    has_distribution,
+    obs_type_of,
+    read_meta,
+    read_policy,
+    unflatten_params,
+)
 
 __all__ = [
     "POLICY_MODES",
@@ -72,9 +79,12 @@ def load_policy(path: str, mode: str = "deterministic") -> tuple[PolicyApply, Py
             f"{meta['action_size']}, e.g. DDPG's) has no action distribution to sample; sampled evaluation "
             "needs a PPO policy (output [loc, std_raw], output_size == 2 * action_size)"
         )
-    net_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["network"].items()}
-    network = PolicyNetwork(NetworkConfig(**net_kw), int(meta["output_size"]))
-    action_size = int(meta["action_size"])
+    try:
+        net_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["network"].items()}
+        network = PolicyNetwork(NetworkConfig(**net_kw), int(meta["output_size"]))
+        action_size = int(meta["action_size"])
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: its network record does not make a PolicyNetwork: {exc}") from None
 
     if mode == "sampled":
 
