@@ -128,7 +128,9 @@ def test_nothing_is_written_before_the_config_and_env_are_valid(tmp_path: os.Pat
         train.main(
             ["ppo", "--probe", "bandit", "--num-envs", "6", "--num-minibatches", "5", "--runs-dir", runs]
         )
-    with pytest.raises(SystemExit, match="cannot build the env: ValueError: unknown phantom 'nowhere'"):
+    with pytest.raises(
+        SystemExit, match=r"--env.phantom 'nowhere' is not a phantom; choose one of \['arch1'"
+    ):
         train.main(["--env.phantom", "nowhere", "--runs-dir", runs, "--name", "n"])
     assert os.listdir(runs) == []
 

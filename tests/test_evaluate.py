@@ -185,9 +185,9 @@ def _tiny_run(root, name: str, init_seed: int, steps: int = 6, algo: str = "ddpg
 
 
 def _tiny_nav(**kw: Any) -> NavConfig:
-    """The tiny catheter in the test tube from 64 x 64 pixels, impl="jax"."""
-    base = dict(phantom="tube", target="branch", obs_type="pixels", catheter="tiny", impl="jax")
-    return NavConfig(**{**base, "physics": "cathsim_nofluid", "image_size": 64, **kw})
+    """The tiny catheter (the ``tiny`` sim preset) in the test tube from 64 x 64 pixels, impl="jax"."""
+    base = dict(phantom="tube", target="branch", obs_type="pixels", sim="tiny", impl="jax")
+    return NavConfig(**{**base, "image_size": 64, **kw})
 
 
 def test_evaluate_script_end_to_end(tmp_path):
@@ -206,9 +206,7 @@ def test_evaluate_script_end_to_end(tmp_path):
     assert -5 * 1.0 < r[0] < 0 and d > 0  # -distance per step
     md = (tmp_path / "eval.md").read_text()
     assert "| tube | DDPG | 2 |" in md and "mjxcath-eval" in md
-    assert (
-        res["env"]["max_episode_steps"] == 5 and res["env_label"]["catheter"] == "tiny"
-    )  # the run's own env
+    assert res["env"]["max_episode_steps"] == 5 and res["env_label"]["sim"] == "tiny"  # the run's own env
     assert os.path.exists(f"{media}_failure_strip.png") and os.path.exists(f"{media}_failure.gif")
     assert not os.path.exists(f"{media}_success_strip.png")
 
@@ -381,10 +379,18 @@ def test_evaluate_takes_the_policys_env_and_checks_it_before_building_one(tmp_pa
     )
     with pytest.raises(SystemExit, match="observes 'pixels' but the env config gives obs_type 'state'"):
         resolve("--env.obs-type", "state")
-    bare = str(tmp_path / "bare.npz")  # no env recorded: the training default
-    export_policy(bare, SMALL_NET, params, 2, obs)
+    bare = str(tmp_path / "bare.npz")  # no env recorded: the training default (128 x 128 pixels)
+    obs128 = np.zeros((128, 128, 1), np.uint8)
+    export_policy(
+        bare, SMALL_NET, PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(0), obs128[None]), 2, obs128
+    )
     args = evaluate.tyro.cli(evaluate.EvalArgs, args=[bare])
     assert evaluate.resolve(args, bare, {}).env == evaluate.TRAIN_ENV
+    export_policy(bare, SMALL_NET, params, 2, obs)  # a 64 x 64 policy: refused from the config alone
+    with pytest.raises(
+        SystemExit, match=r"\{'obs': \(64, 64, 1\)\}, the env config gives \{'obs': \(128, 128, 1\)\}"
+    ):
+        evaluate.resolve(args, bare, {})
     src = resolve()
 
     class Env32:
@@ -457,7 +463,7 @@ def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     env = mjxcath.make(
         "navigate",
         impl="warp",
-        catheter="tiny",
+        sim="tiny",
         phantom="tube",
         target="branch",
         obs_type="state",
