@@ -115,10 +115,9 @@ def group_label(runs: list[dict[str, Any]], siblings: list[list[dict[str, Any]]]
 
 def plot(run_dirs: list[str], out: str) -> str:
     """Draw reward and success-rate curves per phantom (rows) into ``out`` (PNG)."""
-    import matplotlib
+    from mjxcath.extras import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("scripts/plot_training.py")
 
     groups = group_runs(run_dirs)
     phantoms = sorted(groups)

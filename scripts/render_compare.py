@@ -64,17 +64,19 @@ def _segmentation(
 def main(args: Args) -> None:
     """Render both ways, print the statistics, write the PNG."""
     os.environ.setdefault("MUJOCO_GL", "osmesa")
-    import cv2
-    import imageio.v3 as iio
     import jax
     import jax.numpy as jnp
     import mujoco
 
+    from mjxcath.extras import require
     from mjxcath.render import TopViewRenderer
     from mjxcath.sim.catheter import tiny
     from mjxcath.sim.phantoms.tube import make_tube
     from mjxcath.sim.physics import PhysicsConfig
     from mjxcath.sim.scene import build_scene
+
+    cv2 = require("cv2", "scripts/render_compare.py")
+    iio = require("imageio.v3", "scripts/render_compare.py")
 
     tube = make_tube()
     rng = np.random.default_rng(args.seed)

@@ -25,19 +25,18 @@ import dataclasses
 import json
 import time
 
-import matplotlib
+import mujoco
+import numpy as np
+import tyro
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
+import mjxcath.sim.phantoms.arch  # noqa: F401  (registers the arches)
+from mjxcath.extras import pyplot
+from mjxcath.sim.fidelity import depth_outside_lumen, lumen_segments
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.presets import get_sim_preset
+from mjxcath.sim.scene import Scene, build_scene
 
-import mjxcath.sim.phantoms.arch  # noqa: E402,F401  (registers the arches)
-from mjxcath.sim.fidelity import depth_outside_lumen, lumen_segments  # noqa: E402
-from mjxcath.sim.phantoms import get_phantom  # noqa: E402
-from mjxcath.sim.presets import get_sim_preset  # noqa: E402
-from mjxcath.sim.scene import Scene, build_scene  # noqa: E402
+plt = pyplot("scripts/scripted_bca.py")
 
 
 @dataclasses.dataclass(frozen=True)

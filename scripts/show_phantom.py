@@ -10,16 +10,15 @@ from __future__ import annotations
 import dataclasses
 import os
 
-import matplotlib
+import numpy as np
+import tyro
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
+from mjxcath.extras import pyplot
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.phantoms.arch import PRESETS, arch_measures
+from mjxcath.sim.phantoms.geometry import capsule_ends
 
-from mjxcath.sim.phantoms import get_phantom  # noqa: E402
-from mjxcath.sim.phantoms.arch import PRESETS, arch_measures  # noqa: E402
-from mjxcath.sim.phantoms.geometry import capsule_ends  # noqa: E402
+plt = pyplot("scripts/show_phantom.py")
 
 
 @dataclasses.dataclass(frozen=True)

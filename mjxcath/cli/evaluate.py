@@ -45,6 +45,7 @@ from mjxcath.cli import checks, process
 from mjxcath.cli.runs import RunRecord, make_env, read_run
 from mjxcath.cli.train import TRAIN_ENV
 from mjxcath.envs import NavConfig
+from mjxcath.extras import check_extra
 from mjxcath.fileio import atomic_open
 from mjxcath.policy_file import PolicyFileError
 from mjxcath.provenance import commit as git_commit
@@ -253,6 +254,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if not args.source:
         raise _fail("give one or more run directories or policy.npz files")
+    if args.media:
+        try:
+            check_extra("media", "--media (filmstrips and GIFs)")
+        except ImportError as exc:
+            raise _fail(str(exc)) from None
     overrides = env_overrides(argv, args.env)
     sources = [resolve(args, src, overrides) for src in args.source]
     first = sources[0]

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from mjxcath.extras import pyplot, require
+
 
 def has_ffmpeg() -> bool:
     """Whether imageio can write MP4 (the ``imageio-ffmpeg`` package is installed)."""
@@ -87,7 +89,7 @@ def write_video(
     Returns:
       The path actually written.
     """
-    import imageio.v3 as iio
+    iio = require("imageio.v3", "writing videos and pictures")
 
     f = _episode_frames(frames, ncols, scale)
     # codecs want even sizes
@@ -118,7 +120,7 @@ def write_filmstrip(
     Returns:
       The strip image (H', W'[, 3]) uint8 that was written.
     """
-    import imageio.v3 as iio
+    iio = require("imageio.v3", "writing videos and pictures")
 
     f = _episode_frames(frames, ncols, scale)
     idx = np.unique(np.linspace(0, len(f) - 1, min(num, len(f))).round().astype(int))
@@ -142,10 +144,7 @@ def save_filmstrip(path: str, images: np.ndarray, times: np.ndarray, title: str 
       times: (n,) seconds.
       title: figure title.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("a filmstrip")
 
     imgs = np.asarray(images)
     if imgs.ndim == 4 and imgs.shape[-1] == 1:
