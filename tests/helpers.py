@@ -144,3 +144,18 @@ def read_tensorboard_scalars(tb_dir: str) -> dict[str, list[tuple[int, float]]]:
     for tag, step, value in shown:
         out.setdefault(tag, []).append((step, value))
     return out
+
+
+def no_offscreen_gl(exc: BaseException) -> None:
+    """MuJoCo's offscreen renderer could not start (``exc``): fail under CI (``CI`` set: ``.ci/run`` installs
+    OSMesa, so its absence is a broken CI machine), skip on a developer machine with how to install it."""
+    import os
+
+    import pytest
+
+    what = f"no offscreen OpenGL for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {exc}"
+    if os.environ.get("CI"):
+        pytest.fail(
+            f"{what}; CI must run the renderer comparisons: install OSMesa (apt-get install libosmesa6)"
+        )
+    pytest.skip(f"{what}; to run these tests install OSMesa: apt-get install libosmesa6")

@@ -583,3 +583,22 @@ def test_numpy_policy_runs_without_jax_or_mujoco_and_matches_the_jax_policy(tmp_
     got = np.load(tmp_path / "actions.npy")
     assert got.shape == (5, 2) and np.abs(want).max() > 0.1 and np.std(want) > 0.01
     np.testing.assert_allclose(got, want, atol=2e-5)
+
+
+# ---- the renderer comparisons need OSMesa: fail under CI, skip elsewhere ----
+
+
+def test_missing_offscreen_gl_fails_under_ci_and_skips_elsewhere(monkeypatch: pytest.MonkeyPatch) -> None:
+    """tests/test_render.py's comparisons with MuJoCo's renderer go through ``helpers.no_offscreen_gl`` when the
+    renderer cannot start: with ``CI`` set (``.ci/run`` sets it) the test fails, else it skips saying how to
+    install OSMesa."""
+    from helpers import no_offscreen_gl
+
+    monkeypatch.setenv("CI", "1")
+    with pytest.raises(pytest.fail.Exception, match=r"CI must run the renderer comparisons.*libosmesa6"):
+        no_offscreen_gl(RuntimeError("no GL"))
+    monkeypatch.delenv("CI")
+    with pytest.raises(pytest.skip.Exception, match=r"install OSMesa: apt-get install libosmesa6"):
+        no_offscreen_gl(RuntimeError("no GL"))
+    ci = open(os.path.join(ROOT, ".ci", "run")).read()
+    assert 'export CI="${CI:-1}"' in ci and "exit 1" in ci.split("libosmesa6", 1)[1]

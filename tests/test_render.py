@@ -14,7 +14,7 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from helpers import build_render_test_scene  # noqa: E402
+from helpers import build_render_test_scene, no_offscreen_gl  # noqa: E402
 
 from mjxcath.render import TopViewRenderer, init_stack, stack_frames  # noqa: E402
 from mjxcath.sim.phantoms.tube import make_tube  # noqa: E402
@@ -56,8 +56,8 @@ def _mujoco_segmentation(
     m.geom_group[show] = 0
     try:
         renderer = mujoco.Renderer(m, height, width)
-    except Exception as e:  # no offscreen GL context on this machine
-        pytest.skip(f"no offscreen OpenGL (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}")
+    except Exception as e:  # noqa: BLE001 (no offscreen GL context on this machine: fail under CI, else skip)
+        no_offscreen_gl(e)
     try:
         renderer.enable_segmentation_rendering()
         opt = mujoco.MjvOption()
@@ -223,7 +223,7 @@ def test_stack_frames():
 
 def test_lead_scene_renders_like_mujoco():
     """On the project's own scene (``build_scene`` with the ``tube`` phantom) if it is available."""
-    scene_mod = pytest.importorskip("mjxcath.sim.scene")
+    import mjxcath.sim.scene as scene_mod
     from mjxcath.sim.catheter import tiny
     from mjxcath.sim.physics import PhysicsConfig
 
