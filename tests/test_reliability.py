@@ -482,6 +482,8 @@ def test_eval_names_the_env_it_uses_and_what_a_flag_overrides(
         SystemExit, match=r"--env.target 'lsa' is not a target of phantom 'tube'; choose one of"
     ):
         resolve("--env.target", "lsa")
+    with pytest.raises(SystemExit, match=r"--env.initial-rotation must be a finite number, got inf"):
+        resolve("--env.initial-rotation", "inf")
     with pytest.raises(
         SystemExit, match=r"takes observations \{'obs': \(64, 64, 1\)\}, the env config gives"
     ):
@@ -602,3 +604,28 @@ def test_missing_offscreen_gl_fails_under_ci_and_skips_elsewhere(monkeypatch: py
         no_offscreen_gl(RuntimeError("no GL"))
     ci = open(os.path.join(ROOT, ".ci", "run")).read()
     assert 'export CI="${CI:-1}"' in ci and "exit 1" in ci.split("libosmesa6", 1)[1]
+
+
+# ---- mjxcath-bench ----
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--steps", "0"], "--steps must be >= 1, got 0"),
+        (["--batch-sizes", "8", "0"], "--batch-sizes must be one or more sizes >= 1, got (8, 0)"),
+        (["--num-threads", "0"], "--num-threads must be >= 1"),
+        (["--sim", "fastest"], "--sim 'fastest' is not a sim preset; choose one of"),
+        (["--phantom", "aorta"], "--phantom 'aorta' is not a phantom; choose one of"),
+    ],
+)
+def test_bench_refuses_bad_options_naming_them(
+    capsys: pytest.CaptureFixture, argv: list[str], message: str
+) -> None:
+    from mjxcath.cli import bench
+
+    with pytest.raises(SystemExit) as exc:
+        bench.main(argv)
+    out = capsys.readouterr()
+    assert exc.value.code not in (0, None)
+    assert message in " ".join(f"{exc.value.code} {out.out} {out.err}".replace("│", " ").split())

@@ -48,6 +48,14 @@ class BenchArgs:
     fail_on_overflow: bool = False
     """Exit 1 if the contact capacity overflowed (MuJoCo Warp)."""
 
+    def __post_init__(self) -> None:
+        if not self.batch_sizes or min(self.batch_sizes) < 1:
+            raise ValueError(f"--batch-sizes must be one or more sizes >= 1, got {self.batch_sizes}")
+        if self.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {self.steps}")
+        if self.num_threads is not None and self.num_threads < 1:
+            raise ValueError(f"--num-threads must be >= 1 (or left out: every core), got {self.num_threads}")
+
 
 def bench_env(args: BenchArgs, batch: int) -> dict:
     """Control steps/s of ``batch`` envs in one jitted scan (compile and warm-up excluded)."""
@@ -173,6 +181,13 @@ def run(args: BenchArgs) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     """Parse, measure, print (and write) the table."""
     args = tyro.cli(BenchArgs, args=argv)
+    from mjxcath.cli import checks
+    from mjxcath.envs import NavConfig
+
+    try:  # the names before any env is built
+        checks.check_env(NavConfig(phantom=args.phantom, sim=args.sim), prefix="")
+    except ValueError as exc:
+        raise SystemExit(f"mjxcath-bench: {exc}") from None
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
     import jax
 

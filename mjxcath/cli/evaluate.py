@@ -183,6 +183,7 @@ def resolve(args: EvalArgs, source: str, overrides: dict[str, Any]) -> Source:
         )
     )
     try:
+        checks.check_options(env, "env.")
         checks.check_env(env)
     except ValueError as exc:
         raise _fail(f"{source}: {exc}") from None
