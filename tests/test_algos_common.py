@@ -53,7 +53,7 @@ def test_replay_ring_buffer_wraparound() -> None:
     # logical row 0 is the oldest (t = 2), logical row 4 the newest (t = 6)
     g = replay.gather(buf, jnp.array([0, 4]), jnp.array([1, 2]))
     np.testing.assert_array_equal(np.asarray(g["v"]), [201, 602])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="cannot insert 6 rows into a buffer of 5 rows"):
         replay.replay_insert(buf, _rows(0, 6, e))
 
 
@@ -342,7 +342,7 @@ def test_checkpoint_roundtrip_and_config_json(tmp_path: os.PathLike) -> None:
     algo, back = load_config(run, _Cfg)
     assert algo == "test" and back == cfg and isinstance(back.net.hidden, tuple)
     assert config_from_dict(_Cfg, config_to_dict(cfg)) == cfg
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"unknown _Cfg fields in saved config: \['bogus'\]"):
         config_from_dict(_Cfg, {"bogus": 1})
 
 

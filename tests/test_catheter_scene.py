@@ -102,7 +102,7 @@ def test_scene_camera_and_targets():
 
 def test_unsupported_options_name_option_and_backend():
     with pytest.raises(UnsupportedOptionError, match="fluid.*impl='warp'"):
-        mjxcath.make("navigate", impl="jax", catheter="tiny", physics="cathsim")
+        mjxcath.make("navigate", impl="jax", sim="tiny", physics_config=get_physics("cathsim"))
     with pytest.raises(UnsupportedOptionError, match="mesh.*impl='warp'"):
         check_backend(get_physics("cathsim_nofluid"), "jax", has_mesh_walls=True)
     with pytest.raises(ValueError, match="impl must be one of"):
@@ -113,7 +113,7 @@ def test_bad_config_errors():
     with pytest.raises(ValueError, match="unknown phantom"):
         mjxcath.make("navigate", phantom="nope")
     with pytest.raises(KeyError, match="available"):
-        mjxcath.make("navigate", catheter="tiny", impl="jax", physics="cathsim_nofluid", target="nope")
+        mjxcath.make("navigate", sim="tiny", impl="jax", target="nope")
     with pytest.raises(ValueError, match="obs_type"):
         mjxcath.NavConfig(obs_type="rgb")
     with pytest.raises(TypeError, match="unknown NavConfig fields"):

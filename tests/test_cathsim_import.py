@@ -97,7 +97,7 @@ def test_stl_roundtrip_binary_and_ascii(tmp_path) -> None:
     av, af = read_stl(tmp_path / "a.stl")
     np.testing.assert_allclose(av[af], v[f], atol=1e-12)
     (tmp_path / "bad.stl").write_bytes(b"\x00" * 90)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="neither a binary STL"):
         read_stl(tmp_path / "bad.stl")
 
 
@@ -146,7 +146,7 @@ def test_jax_impl_is_refused_with_a_clear_error(tmp_path) -> None:
     _write_folder(tmp_path)
     ph = load_cathsim_phantom(tmp_path, "phantomx")
     with pytest.raises(ValueError, match="warp"):
-        mjxcath.make("navigate", phantom_obj=ph, impl="jax", catheter="tiny", physics="cathsim_nofluid")
+        mjxcath.make("navigate", phantom_obj=ph, impl="jax", sim="tiny")
 
 
 def test_missing_files_give_clear_errors(tmp_path) -> None:

@@ -53,7 +53,7 @@ def test_coarse_catheter_length_and_stiffness() -> None:
     scene = mjxcath.build_scene(cath, mjxcath.get_phantom("tube"), get_sim_preset("links42")[1])
     j = scene.model.joint("cath_hx001").id
     assert scene.model.jnt_stiffness[j] == pytest.approx(cath.link_stiffness(1))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="num_tip_links >= 1"):
         coarsen_catheter(base, 10, 0)
 
 
