@@ -419,8 +419,8 @@ def test_eval_refuses_bad_policy_files_in_one_line(
     tmp_path: os.PathLike, capsys: pytest.CaptureFixture
 ) -> None:
     """Missing, not an npz, truncated, without or with a foreign meta record, missing meta entries, NaN
-    parameters, parameters that do not fit the recorded network, a run directory with a broken config.json:
-    each is one ``mjxcath-eval:`` line (exit code 1) before any env is built."""
+    parameters, parameters that do not fit the recorded network, a run directory with a broken config.json, a
+    probe run: each is one ``mjxcath-eval:`` line (exit code 1) before any env is built."""
     good = _tiny_policy(str(tmp_path / "good.npz"))
     meta, flat = read_policy(good)
     arrays = {"p/" + k: v for k, v in flat.items()}
@@ -435,6 +435,12 @@ def test_eval_refuses_bad_policy_files_in_one_line(
     run.mkdir()
     _tiny_policy(str(run / "policy.npz"))
     (run / "config.json").write_text("{not json")
+    probe = tmp_path / "probe"
+    probe.mkdir()
+    _tiny_policy(str(probe / "policy.npz"))
+    (probe / "config.json").write_text(
+        json.dumps({"algo": "ddpg", "config": {}, "loop": {}, "env": None, "probe": "bandit"})
+    )
     cases = {
         str(tmp_path / "missing.npz"): "no such policy file",
         str(tmp_path / "garbage.npz"): "not an npz archive",
@@ -453,6 +459,7 @@ def test_eval_refuses_bad_policy_files_in_one_line(
             str(tmp_path / "unfit.npz"), meta=np.array(json.dumps(meta)), **shuffled
         ): "do not fit the network",
         str(run): "config.json cannot be read: JSONDecodeError",
+        str(probe): "was trained on the bandit probe; evaluation runs the navigation env",
     }
     for path, message in cases.items():
         code, text = _eval_refused(capsys, [path, "--episodes", "1"])
@@ -491,8 +498,8 @@ def test_eval_names_the_env_it_uses_and_what_a_flag_overrides(
 
 
 def test_eval_of_a_policy_of_the_wrong_observation_size_exits_at_once(tmp_path: os.PathLike) -> None:
-    """A 64 x 64 policy against a 32 x 32 env config: one line, exit code 1, within seconds of startup (the
-    process used to print a shape error after building the env and then hang on exit)."""
+    """A 64 x 64 policy against a 32 x 32 env config, in a process of its own: one line, exit code 1, no env
+    built, and the process ends (a timeout would mean it hangs on exit)."""
     path = _tiny_policy(str(tmp_path / "policy.npz"))
     proc = subprocess.run(
         [sys.executable, "-c", "from mjxcath.cli.evaluate import main; raise SystemExit(main())", path,
@@ -629,3 +636,30 @@ def test_bench_refuses_bad_options_naming_them(
     out = capsys.readouterr()
     assert exc.value.code not in (0, None)
     assert message in " ".join(f"{exc.value.code} {out.out} {out.err}".replace("│", " ").split())
+
+
+def test_a_progress_row_cut_short_by_a_kill_is_dropped(
+    tmp_path: os.PathLike, capsys: pytest.CaptureFixture
+) -> None:
+    """A kill in the middle of appending a row leaves half a line: the next logger says it dropped it, and the
+    run's rows go on from the last whole one."""
+    run = str(tmp_path)
+    with open(os.path.join(run, "progress.csv"), "w") as f:
+        f.write("step,time,train/x\n10,5.0,1\n20,7.0,2\n30,9.0,1e-")
+    log = CSVLogger(run, resume_step=20)
+    assert "dropped 1 unreadable row(s)" in capsys.readouterr().err
+    log(30, {"train/x": 3.0})
+    assert _steps(run) == [10.0, 20.0, 30.0]
+
+
+def test_the_reliability_page_names_tests_that_exist() -> None:
+    """docs/RELIABILITY.md: every case names a test, and every test it names exists."""
+    import ast
+    import re
+
+    page = open(os.path.join(ROOT, "docs", "RELIABILITY.md")).read()
+    rows = [line for line in page.splitlines() if re.match(r"^\| \d+ \|", line)]
+    assert len(rows) >= 30 and all("::test_" in row for row in rows)
+    for path, name in set(re.findall(r"`(test_\w+\.py)::(\w+)`", page)):
+        tree = ast.parse(open(os.path.join(ROOT, "tests", path)).read())
+        assert name in {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}, (path, name)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -96,13 +97,23 @@ class CSVLogger:
         self._keys: list[str] = ["step", "time"]
         self._time0: float | None = None  # set by the first row this process logs (or begin)
         if os.path.exists(self.path):
+            bad = 0
             with open(self.path, newline="") as f:
                 reader = csv.DictReader(f)
                 self._keys = list(reader.fieldnames or self._keys)
-                self._rows = [
-                    {k: float(v) for k, v in r.items() if k is not None and v not in ("", None)}
-                    for r in reader
-                ]
+                for r in reader:
+                    try:
+                        row = {k: float(v) for k, v in r.items() if k is not None and v not in ("", None)}
+                    except (TypeError, ValueError):  # a row cut short by a kill mid-append
+                        bad += 1
+                        continue
+                    if "step" in row:
+                        self._rows.append(row)
+                    else:
+                        bad += 1
+            if bad:
+                print(f"warning: {self.path}: dropped {bad} unreadable row(s)", file=sys.stderr)
+                self._rewrite()
             if resume_step is not None:
                 self._drop_after(resume_step)
         self._t0 = time.time()
