@@ -15,8 +15,9 @@ Shared, algorithm-agnostic modules:
   * ``evaluation``: ``make_evaluator(env, policy_apply, num_episodes, max_steps)`` -> jitted eval.
   * ``logging``: ``progress_fn(step, metrics)`` callbacks (tqdm, CSV, TensorBoard),
     keys ``train/*``, ``eval/*``.
-  * ``checkpoint``: orbax ``Checkpointer``, ``latest_checkpoint``, config JSON
-    (``save_config``/``load_config``/``load_loop_config``).
+  * ``checkpoint``: orbax ``Checkpointer`` (restore skips a checkpoint that cannot be read), ``latest_checkpoint``,
+    config JSON (``save_config``/``load_config``/``load_loop_config``).
+  * ``guard``: the loop's finiteness check of losses and learner state (``NonFiniteError``).
   * ``export``: ``export_policy`` -> ``policy.npz`` for ``mjxcath.numpy_policy.NumpyPolicy``.
 
 Algorithm package contract (``mjxcath.algos.ddpg``, ``mjxcath.algos.ppo``; brax's layout: ``config``,

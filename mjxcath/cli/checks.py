@@ -88,7 +88,6 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "lr": (0.0, math.inf, "a learning rate: >= 0"),
     "learning-rate": (0.0, math.inf, "a learning rate: >= 0"),
     "gamma": (0.0, 1.0, "a discount: in [0, 1]"),
-    "max-grad-norm": (-math.inf, math.inf, "0 or less: no clipping"),
     "ou-theta": (0.0, math.inf, ">= 0"),
     "ou-dt": (1e-12, math.inf, "> 0"),
 }

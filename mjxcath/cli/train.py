@@ -14,7 +14,10 @@ fields at the top level: ``--gamma 0.98 --actor-network.hidden 512 512``), the e
 A run lives in ``runs/<name>/`` (``mjxcath.cli.runs``): ``config.json`` (the whole tree), checkpoints,
 ``policy.npz``, ``progress.csv``, ``tb/``. ``--resume RUN_DIR`` continues a run from its newest checkpoint with
 its recorded config, ending with the same parameters as an uninterrupted run; it takes a larger
-``--total-steps`` to extend the run and refuses any other setting. Without an accelerator, a run given neither
+``--total-steps`` to extend the run and refuses any other setting. A newest checkpoint that cannot be read is
+skipped (and moved to ``checkpoints.corrupt/``) for the one before, with a message. Every option is checked before
+anything is written (``check``); a run whose losses or parameters stop being finite stops with exit code 1 and
+saves nothing from that state (``mjxcath.algos.guard``). docs/RELIABILITY.md lists every case. Without an accelerator, a run given neither
 ``--num-envs`` nor ``--total-steps`` is a short one (``cpu_default``; a notice says so). Data-parallel training
 on the local devices of one host: ``--num-devices N`` (0 = all) splits the env batch across N devices.
 """
