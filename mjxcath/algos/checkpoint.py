@@ -14,7 +14,6 @@ Training states must be pytrees of arrays (use raw ``uint32`` PRNG keys, not typ
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import gc
 import json
@@ -23,7 +22,7 @@ import os
 import sys
 import types
 import typing
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import jax
@@ -135,9 +134,24 @@ def _closed_loop_callback(unraisable: Any) -> bool:
     return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
 
 
-def _install_closed_loop_filter() -> None:
-    """Drop (only) ``_closed_loop_callback`` exceptions from ``sys.unraisablehook`` from now on: the reads of a
-    checkpoint that failed to restore keep finishing in TensorStore's threads, each then printing a traceback."""
+class _UnretrievedReadFilter(logging.Filter):
+    """Drops asyncio's "... exception was never retrieved" records of failed TensorStore reads (their messages
+    carry a ``tensorstore_spec``): the sibling reads of a checkpoint that failed to restore, printed as pages of
+    JSON whenever they are garbage-collected, at exit too. Every other asyncio record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        unretrieved = "exception was never retrieved" in str(record.msg)
+        return not (unretrieved and exc is not None and "tensorstore_spec" in str(exc))
+
+
+def _install_read_failure_filters() -> None:
+    """From now on, keep the side effects of failed checkpoint reads quiet (once per process): drop
+    ``_closed_loop_callback`` exceptions from ``sys.unraisablehook`` (reads that finish in TensorStore's threads
+    after the failure) and ``_UnretrievedReadFilter``'s records from asyncio's logger."""
+    log = logging.getLogger("asyncio")
+    if not any(isinstance(f, _UnretrievedReadFilter) for f in log.filters):
+        log.addFilter(_UnretrievedReadFilter())
     previous = sys.unraisablehook
     if getattr(previous, "_mjxcath_filter", False):
         return
@@ -148,21 +162,6 @@ def _install_closed_loop_filter() -> None:
 
     hook._mjxcath_filter = True  # type: ignore[attr-defined]
     sys.unraisablehook = hook
-
-
-@contextlib.contextmanager
-def _quiet_failed_reads() -> Iterator[None]:
-    """Keep a failed orbax read to its one exception: TensorStore's other failed reads end as asyncio tasks whose
-    exceptions nobody retrieves, each printed (pages of JSON) when collected. They are collected here with
-    asyncio's logger silenced, and reads that finish later are kept quiet (``_install_closed_loop_filter``)."""
-    log = logging.getLogger("asyncio")
-    disabled = log.disabled
-    log.disabled = True
-    try:
-        yield
-    finally:
-        gc.collect()
-        log.disabled = disabled
 
 
 def _reason(exc: BaseException) -> str:
@@ -203,12 +202,12 @@ class Checkpointer:
     def _restore_step(self, target: Any, step: int) -> Any:
         leaves, treedef = jax.tree.flatten(target)
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(target))
-        _install_closed_loop_filter()  # before: a failed read's siblings may finish while it raises
+        _install_read_failure_filters()  # before: a failed read's siblings may finish while it raises
         try:
             saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
         except Exception:
-            with _quiet_failed_reads():
-                raise
+            gc.collect()  # the failed sibling reads now (their records are filtered), not at a random later point
+            raise
         return jax.tree.unflatten(treedef, [saved.get(_leaf_key(i), leaf) for i, leaf in enumerate(leaves)])
 
     def restore(self, target: Any, step: int | None = None, log: Callable[[str], None] | None = None) -> Any:
