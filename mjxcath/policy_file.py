@@ -24,10 +24,13 @@ from mjxcath.fileio import atomic_open
 
 FORMAT = "mjxcath-policy-v1"
 PARAM_PREFIX = "p/"
+#: Entries every policy's meta record has.
+REQUIRED_META = ("network", "action_size", "output_size", "obs_spec")
 
 
 class PolicyFileError(ValueError):
-    """A file that is not a readable ``mjxcath-policy-v1`` policy."""
+    """A file that is not a readable ``mjxcath-policy-v1`` policy, or params that must not be written as one
+    (non-finite)."""
 
 
 def flatten_params(params: Any, prefix: str = "") -> dict[str, np.ndarray]:
@@ -58,14 +61,18 @@ def unflatten_params(flat: dict[str, np.ndarray]) -> dict[str, Any]:
 
 def write_policy(path: str, meta: dict[str, Any], params: Any) -> str:
     """Write ``meta`` (its ``format`` set here) and the params atomically; ``path`` may be a directory
-    (``<dir>/policy.npz``). Returns the path written."""
+    (``<dir>/policy.npz``). Returns the path written. Non-finite params are refused (``PolicyFileError``) and the
+    file, if any, is left as it was."""
     if os.path.isdir(path):
         path = os.path.join(path, "policy.npz")
     path = path if path.endswith(".npz") else path + ".npz"
     arrays = {PARAM_PREFIX + k: v for k, v in flatten_params(params).items()}
-    bad = [k for k, v in arrays.items() if not np.all(np.isfinite(v))]
+    bad = [k[len(PARAM_PREFIX) :] for k, v in arrays.items() if not np.all(np.isfinite(v))]
     if bad:
-        raise ValueError(f"refusing to write {path}: non-finite parameters in {bad[:3]}")
+        raise PolicyFileError(
+            f"refusing to write {path}: non-finite parameters in {', '.join(bad[:3])}"
+            + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+        )
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with atomic_open(path, "wb") as f:  # a reader never sees half a policy.npz
         np.savez(f, meta=np.array(json.dumps({**meta, "format": FORMAT})), **arrays)
@@ -73,10 +80,15 @@ def write_policy(path: str, meta: dict[str, Any], params: Any) -> str:
 
 
 def read_policy(path: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(meta, {param path: float32 array})`` of a policy file; ``PolicyFileError`` names what is wrong."""
+    """``(meta, {param path: float32 array})`` of a policy file; ``PolicyFileError`` names what is wrong (no such
+    file, not an npz, no or a foreign meta record, missing meta entries, no or non-finite parameters)."""
     if not os.path.isfile(path):
         raise PolicyFileError(
             f"{path}: no such policy file (expected a policy.npz written by mjxcath-export)"
+        )
+    if not zipfile.is_zipfile(path):
+        raise PolicyFileError(
+            f"{path}: not an npz archive (a policy.npz is a zip of arrays); damaged or another file"
         )
     try:
         with np.load(path, allow_pickle=False) as f:
@@ -90,8 +102,17 @@ def read_policy(path: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         if isinstance(e, PolicyFileError):
             raise
         raise PolicyFileError(f"{path}: not a readable policy file ({type(e).__name__}: {e})") from e
-    if meta.get("format") != FORMAT:
-        raise PolicyFileError(f"{path}: not an {FORMAT} file (format {meta.get('format')!r})")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise PolicyFileError(f"{path}: not an {FORMAT} file (format {found!r})")
+    missing = [k for k in REQUIRED_META if k not in meta]
+    if missing:
+        raise PolicyFileError(f"{path}: its meta record lacks {missing}: not a policy mjxcath-export wrote")
+    if not flat:
+        raise PolicyFileError(f"{path}: holds no parameters")
+    bad = [k for k, v in flat.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise PolicyFileError(f"{path}: non-finite parameters in {', '.join(bad[:3])}")
     return meta, flat
 
 

@@ -53,7 +53,7 @@ def test_replay_ring_buffer_wraparound() -> None:
     # logical row 0 is the oldest (t = 2), logical row 4 the newest (t = 6)
     g = replay.gather(buf, jnp.array([0, 4]), jnp.array([1, 2]))
     np.testing.assert_array_equal(np.asarray(g["v"]), [201, 602])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="cannot insert 6 rows into a buffer of 5 rows"):
         replay.replay_insert(buf, _rows(0, 6, e))
 
 
@@ -225,8 +225,9 @@ def test_evaluation_with_known_policies() -> None:
     env = PointMassEnv(episode_length=20)
     idle = make_evaluator(env, lambda p, obs: jnp.zeros((obs.shape[0], 2)), num_episodes=8, max_steps=100)
     m = idle(None, jax.random.PRNGKey(0))
-    # starting >= 0.1 away is possible but not certain; an idle policy either succeeds at once or times out
-    assert float(m["eval/episode_length"]) <= 20.0
+    # an idle policy either succeeds on its first step (a start within the success radius) or times out at 20
+    rate = float(m["eval/success_rate"])
+    np.testing.assert_allclose(float(m["eval/episode_length"]), rate * 1 + (1 - rate) * 20, rtol=1e-6)
     np.testing.assert_allclose(
         float(m["eval/episode_seconds"]), float(m["eval/episode_length"]) * env.dt, rtol=1e-6
     )
@@ -341,7 +342,7 @@ def test_checkpoint_roundtrip_and_config_json(tmp_path: os.PathLike) -> None:
     algo, back = load_config(run, _Cfg)
     assert algo == "test" and back == cfg and isinstance(back.net.hidden, tuple)
     assert config_from_dict(_Cfg, config_to_dict(cfg)) == cfg
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"unknown _Cfg fields in saved config: \['bogus'\]"):
         config_from_dict(_Cfg, {"bogus": 1})
 
 

@@ -97,7 +97,7 @@ def test_stl_roundtrip_binary_and_ascii(tmp_path) -> None:
     av, af = read_stl(tmp_path / "a.stl")
     np.testing.assert_allclose(av[af], v[f], atol=1e-12)
     (tmp_path / "bad.stl").write_bytes(b"\x00" * 90)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="neither a binary STL"):
         read_stl(tmp_path / "bad.stl")
 
 

@@ -14,7 +14,10 @@ fields at the top level: ``--gamma 0.98 --actor-network.hidden 512 512``), the e
 A run lives in ``runs/<name>/`` (``mjxcath.cli.runs``): ``config.json`` (the whole tree), checkpoints,
 ``policy.npz``, ``progress.csv``, ``tb/``. ``--resume RUN_DIR`` continues a run from its newest checkpoint with
 its recorded config, ending with the same parameters as an uninterrupted run; it takes a larger
-``--total-steps`` to extend the run and refuses any other setting. Without an accelerator, a run given neither
+``--total-steps`` to extend the run and refuses any other setting. A newest checkpoint that cannot be read is
+skipped (and moved to ``checkpoints.corrupt/``) for the one before, with a message. Every option is checked before
+anything is written (``check``); a run whose losses or parameters stop being finite stops with exit code 1 and
+saves nothing from that state (``mjxcath.algos.guard``). docs/RELIABILITY.md lists every case. Without an accelerator, a run given neither
 ``--num-envs`` nor ``--total-steps`` is a short one (``cpu_default``; a notice says so). Data-parallel training
 on the local devices of one host: ``--num-devices N`` (0 = all) splits the env batch across N devices.
 """
@@ -35,7 +38,7 @@ from mjxcath.algos.checkpoint import config_from_dict, config_to_dict, latest_ch
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg.config import DDPGConfig
 from mjxcath.algos.ppo.config import PPOConfig
-from mjxcath.cli import process
+from mjxcath.cli import checks, process
 from mjxcath.cli.runs import RunRecord, make_env, read_run, write_run
 from mjxcath.envs import NavConfig
 
@@ -234,6 +237,32 @@ def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
     return dataclasses.replace(args, algo=algo, loop=loop, env=env)
 
 
+def check(args: TrainArgs) -> None:
+    """Everything about the options that can be checked before work starts (``ValueError`` naming the option):
+    every number finite and in range (``checks.check_options``), the algorithm against the run settings, the
+    run name, the env's phantom, target and sim preset, and the device count."""
+    checks.check_options(args.algo)
+    checks.check_options(args.loop)
+    checks.check_options(args.env, "env.")
+    args.algo.check_loop(args.loop)
+    name = os.path.basename(args.run_dir)
+    if not args.resume and (not name or name in (".", "..") or (args.name and os.sep in args.name)):
+        raise ValueError(
+            f"--name {args.name!r} must be a plain directory name (no {os.sep!r}, not '.' or '..')"
+        )
+    if args.probe is None:
+        checks.check_env(args.env)
+    check_devices(args.loop)
+
+
+def check_devices(loop: LoopConfig) -> None:
+    """``--num-devices`` names devices this machine has, and the env batch splits evenly across them."""
+    if loop.num_devices != 1:
+        from mjxcath.algos import sharding
+
+        sharding.check_divisible(loop.num_envs, sharding.resolve_num_devices(loop.num_devices))
+
+
 def _exists(run_dir: str) -> bool:
     return os.path.isdir(run_dir) and bool(os.listdir(run_dir))
 
@@ -243,24 +272,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     process.setup(gl="egl")
     args = parse(argv)
-    if args.resume:
-        args = resumed(args, argv)
-    else:
-        args = cpu_default(args, given_flags(argv))
-        if _exists(args.run_dir) and not args.overwrite:
-            raise SystemExit(
-                f"mjxcath-train: {args.run_dir} exists: --resume {args.run_dir} continues that run, --overwrite "
-                "starts it again from scratch, --name gives this one another name"
-            )
     try:
-        args.algo.check_loop(args.loop)
+        check_devices(args.loop)  # before the CPU default shrinks the env batch
+        args = resumed(args, argv) if args.resume else cpu_default(args, given_flags(argv))
+        check(args)
     except ValueError as exc:
         raise SystemExit(f"mjxcath-train: {exc}") from None
+    if not args.resume and _exists(args.run_dir) and not args.overwrite:
+        raise SystemExit(
+            f"mjxcath-train: {args.run_dir} exists: --resume {args.run_dir} continues that run, --overwrite "
+            "starts it again from scratch, --name gives this one another name"
+        )
 
     import jax
 
     from mjxcath.algos import get_algo
+    from mjxcath.algos.checkpoint import CheckpointError
+    from mjxcath.algos.guard import NonFiniteError
     from mjxcath.algos.logging import make_progress_fn
+    from mjxcath.policy_file import PolicyFileError
 
     # the envs first: nothing is written before the config and the env are known to work
     n_eval = args.loop.eval_episodes
@@ -296,6 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             eval_env=eval_env,
             resume=bool(args.resume),
         )
+    except (NonFiniteError, CheckpointError, PolicyFileError) as exc:
+        raise SystemExit(f"mjxcath-train: {exc}") from None
     finally:
         progress.close()
     shown = {k: round(metrics[k], 4) for k in SUMMARY if k in metrics}
