@@ -104,6 +104,11 @@ class DDPGConfig:
         check_at_least(owner, "actor_preact_penalty", self.actor_preact_penalty, 0.0, "0 = off")
         if self.noise_std_final is not None:
             check_at_least(owner, "noise_std_final", self.noise_std_final, 0.0)
+        check_at_least(owner, "actor_lr", self.actor_lr, 0.0)
+        check_at_least(owner, "critic_lr", self.critic_lr, 0.0)
+        check_at_least(owner, "ou_dt", self.ou_dt, 1e-12)
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"{owner}.gamma must be in [0, 1], got {self.gamma}")
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"{owner}.tau must be in [0, 1], got {self.tau}")
 
