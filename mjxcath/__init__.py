@@ -2,8 +2,9 @@
 
 Layers, bottom to top (imports only point down): ``sim`` (catheter, phantoms, physics presets, scene, MuJoCo C
 and MJX backends), ``render`` (the top-view renderer), ``envs`` (the env contract, navigation, probes),
-``algos`` (DDPG, PPO and their shared loop), ``eval`` (policy loading, rollouts, Table III metrics, media),
-``cli`` (the command-line entry points). ``policy_file`` and ``numpy_policy`` need NumPy alone.
+``algos`` (DDPG, PPO and their shared loop), ``eval`` (policy loading, rollouts, Table III metrics, media) and
+beside it ``bench`` (the measurements of the benchmark scripts), ``cli`` (the command-line entry points).
+``policy_file`` and ``numpy_policy`` need NumPy alone.
 
 The public names below are imported lazily, so ``import mjxcath.numpy_policy`` loads neither JAX nor MuJoCo.
 """

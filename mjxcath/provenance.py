@@ -40,6 +40,19 @@ def versions(
     return out
 
 
+def versions_text(packages: tuple[str, ...] | None = None) -> str:
+    """``versions()`` as one line: ``jax 0.11.2, jaxlib 0.11.2, ...``."""
+    found = versions() if packages is None else versions(packages)
+    return ", ".join(f"{k} {v}" for k, v in found.items())
+
+
+def jax_device() -> str:
+    """JAX's first device and backend, e.g. ``NVIDIA H200 (gpu)`` or ``cpu (cpu)``."""
+    import jax
+
+    return f"{jax.devices()[0].device_kind} ({jax.default_backend()})"
+
+
 def gpus() -> list[str]:
     """``name, memory, driver`` of each NVIDIA GPU as ``nvidia-smi`` reports it; empty without one."""
     try:

@@ -1,25 +1,41 @@
-"""scripts/bench_factor.py: the measurement plan, variant parsing, and an end-to-end run on warp's CPU device."""
+"""The factorisation benchmark (``mjxcath.bench.factor``, run by scripts/bench_factor.py): its command line,
+the measurement plan, variant parsing, and an end-to-end run on warp's CPU device."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
-import sys
 
 import pytest
+import tyro
 
+from mjxcath.bench import factor as bf
 from mjxcath.sim.physics import PhysicsConfig
 
-_PATH = os.path.join(os.path.dirname(__file__), "..", "scripts", "bench_factor.py")
-_spec = importlib.util.spec_from_file_location("bench_factor", _PATH)
-bf = importlib.util.module_from_spec(_spec)
-sys.modules["bench_factor"] = bf  # dataclasses look their module up while the script is executed
-_spec.loader.exec_module(bf)
+
+def test_command_line_of_the_recorded_gpu_runs() -> None:
+    """The command lines of the runs recorded in results/bench_factor_h200_arch1/ (run 3's, then run 2's)."""
+    run3 = (
+        "--out /root/out --deadline-s 420 --sims nofluid_stiff stiff_euler links42 exact --batch-sizes 4096"
+    )
+    args = tyro.cli(bf.FactorArgs, args=(run3 + " --variants auto --sweep-variants auto").split())
+    assert args == bf.FactorArgs(
+        out="/root/out",
+        deadline_s=420.0,
+        sims=("nofluid_stiff", "stiff_euler", "links42", "exact"),
+        batch_sizes=(4096,),
+        variants=("auto",),
+        sweep_variants=("auto",),
+    )
+    run2 = (
+        "--out /root/out --deadline-s 280 --sims nofluid_stiff --batch-sizes 4096 --variants dense_tile auto"
+    )
+    args = tyro.cli(bf.FactorArgs, args=(run2 + " dense_tile+bd=128 --no-cpu").split())
+    assert args.variants == ("dense_tile", "auto", "dense_tile+bd=128") and args.deadline_s == 280.0
+    assert not args.cpu and args.sweep_variants == ("best", "auto")
 
 
 def test_plan_puts_the_training_default_first() -> None:
-    tasks = bf.plan(bf.Args())
+    tasks = bf.plan(bf.FactorArgs())
     assert tasks[:4] == [
         ("gpu", "nofluid_stiff", 4096, "auto"),
         ("gpu", "nofluid_stiff", 4096, "dense_tile"),
@@ -45,7 +61,7 @@ def test_parse_variant() -> None:
 
 def test_cpu_smoke_run(tmp_path) -> None:
     """The whole benchmark on the tiny wire: GPU-path rows checked against MuJoCo C, the rollout baseline, files."""
-    args = bf.Args(
+    args = bf.FactorArgs(
         out=str(tmp_path),
         phantom="tube",
         catheter="tiny",
@@ -56,7 +72,7 @@ def test_cpu_smoke_run(tmp_path) -> None:
         warmup_steps=2,
         check_envs=2,
     )
-    bf.main(args)
+    bf.run(args)
     rows = json.loads((tmp_path / "bench_factor.json").read_text())["rows"]
     gpu = {r["variant"]: r for r in rows if r["kind"] == "gpu"}
     assert set(gpu) == {"auto", "sparse"}

@@ -1,16 +1,15 @@
-"""scripts/profile_step.py: the timing tree on hand-made nodes, and a tiny end-to-end profile on warp's CPU device."""
+"""The per-stage profile (``mjxcath.bench.profile``, run by scripts/profile_step.py): the timing tree on hand-made
+nodes, and a tiny end-to-end profile from its command line on warp's CPU device."""
 
 from __future__ import annotations
 
 import json
-import os
-import sys
 
 import pytest
+import tyro
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
-
-import profile_step as ps  # noqa: E402
+from mjxcath.bench import profile
+from mjxcath.bench import stages as ps
 
 # stage functions of mujoco_warp's step for the exact preset (implicitfast, Newton, fluid) that must be timed
 REQUIRED_STAGES = (
@@ -91,8 +90,9 @@ def test_events_to_nodes_merges_repeats() -> None:
 def test_profile_tiny_cpu(tmp_path) -> None:
     """Tiny catheter in the tube, 4 envs on warp's CPU device: every stage timed, leaf rows sum to the stage total."""
     out_json, out_md = tmp_path / "profile.json", tmp_path / "PROFILE.md"
-    ps.main(
-        [
+    args = tyro.cli(
+        profile.ProfileArgs,
+        args=[
             "--phantom",
             "tube",
             "--catheter",
@@ -109,8 +109,9 @@ def test_profile_tiny_cpu(tmp_path) -> None:
             str(out_json),
             "--markdown",
             str(out_md),
-        ]
+        ],
     )
+    profile.run(args)
     doc = json.loads(out_json.read_text())
     (r,) = doc["results"]
     assert r["sim"] == "exact" and r["num_envs"] == 4 and r["model"]["fluid"]
