@@ -168,12 +168,12 @@ def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) 
 
 def test_scripts_wrap_the_entry_points_and_import_no_script() -> None:
     """``python scripts/train_mjx.py`` is ``mjxcath-train`` (and likewise eval/export); no script reaches into
-    another through ``sys.path`` (bench_env.py and profile_step.py still import their helpers, kept as shims)."""
+    another through ``sys.path``."""
     for script, module in (("train_mjx", "train"), ("evaluate", "evaluate"), ("export_policy", "export")):
         text = open(os.path.join(ROOT, "scripts", f"{script}.py")).read()
         assert f"from mjxcath.cli.{module} import main" in text and "raise SystemExit(main())" in text
     for name in sorted(os.listdir(os.path.join(ROOT, "scripts"))):
-        if name.endswith(".py") and name not in ("bench_env.py", "profile_step.py"):
+        if name.endswith(".py"):
             assert "sys.path.insert" not in open(os.path.join(ROOT, "scripts", name)).read(), name
     proc = subprocess.run(
         [sys.executable, os.path.join(ROOT, "scripts", "train_mjx.py"), "ppo", "--help"],

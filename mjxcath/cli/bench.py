@@ -109,18 +109,15 @@ def bench_rollout(env, batch: int, steps: int, num_threads: int | None) -> dict:
     import numpy as np
     from mujoco import rollout
 
+    from mjxcath.bench.rollout import held_controls, initial_state
     from mjxcath.sim.mujoco_c import default_num_threads
 
     m = env.mj_model
     sub = env.scene.physics.substeps
     nthread = num_threads or default_num_threads()
-    d0 = mujoco.MjData(m)
-    mujoco.mj_forward(m, d0)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    s0 = np.empty(mujoco.mj_stateSize(m, spec))
-    mujoco.mj_getState(m, d0, s0, spec)
+    s0 = initial_state(m)
     rng = np.random.default_rng(0)
-    ctrl = np.repeat(rng.uniform(-1, 1, (batch, steps, m.nu)), sub, axis=1)
+    ctrl = held_controls(rng.uniform(-1, 1, (batch, steps, m.nu)), sub)
     datas = [mujoco.MjData(m) for _ in range(nthread)]
     with rollout.Rollout(nthread=nthread) as r:
         r.rollout(m, datas, np.tile(s0, (batch, 1)), ctrl[:, : 2 * sub])  # start the pool
@@ -177,13 +174,10 @@ def main(argv: list[str] | None = None) -> int:
 
     process.set_cpu_xla_flags()
     process.quiet_warp()
-    import jax
-
     from mjxcath import provenance
 
     rows = run(args)
-    dev = jax.devices()[0]
-    machine = ", ".join(provenance.gpus()) or f"{dev.device_kind} ({jax.default_backend()})"
+    machine = ", ".join(provenance.gpus()) or provenance.jax_device()
     header = (
         f"### {args.phantom} / `{args.sim}` / {args.obs} observations\n\n"
         f"Machine: {machine}, {os.cpu_count()} CPU threads. Commit `{provenance.commit()}`. "
