@@ -9,7 +9,6 @@ mesh would hide the wire). Prints catheter and vessel IoUs and the head-pixel er
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import os
 
@@ -31,36 +30,6 @@ class Args:
     """Nearest-neighbour upscaling of the PNG panels."""
 
 
-def _segmentation(
-    model, data, height: int, width: int, show: np.ndarray, site: int | None = None
-) -> np.ndarray:
-    """MuJoCo segmentation (H, W) of geom ids, -1 where none; only geoms ``show`` are drawn."""
-    import mujoco
-
-    m = copy.copy(model)
-    m.vis.quality.offsamples = 0
-    m.vis.quality.numslices, m.vis.quality.numstacks = 128, 64
-    m.geom_group[:] = 5
-    m.geom_group[show] = 0
-    renderer = mujoco.Renderer(m, height, width)
-    try:
-        renderer.enable_segmentation_rendering()
-        opt = mujoco.MjvOption()
-        opt.geomgroup[5] = 0
-        opt.sitegroup[:] = 0
-        if site is not None:  # draw only this site (every geom hidden)
-            opt.geomgroup[:] = 0
-            m.site_group[:] = 5
-            m.site_group[site] = 0
-            opt.sitegroup[0] = 1
-        renderer.update_scene(data, camera="top_camera", scene_option=opt)
-        seg = renderer.render()
-    finally:
-        renderer.close()
-    kind = mujoco.mjtObj.mjOBJ_GEOM if site is None else mujoco.mjtObj.mjOBJ_SITE
-    return np.where(seg[..., 1] == int(kind), seg[..., 0], -1)
-
-
 def main(args: Args) -> None:
     """Render both ways, print the statistics, write the PNG."""
     os.environ.setdefault("MUJOCO_GL", "osmesa")
@@ -71,6 +40,7 @@ def main(args: Args) -> None:
     import mujoco
 
     from mjxcath.render import TopViewRenderer
+    from mjxcath.render.segmentation import mujoco_segmentation
     from mjxcath.sim.catheter import tiny
     from mjxcath.sim.phantoms.tube import make_tube
     from mjxcath.sim.physics import PhysicsConfig
@@ -94,18 +64,18 @@ def main(args: Args) -> None:
         head = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "head")
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
-        vessel = _segmentation(model, data, size, size, np.array([vis])) == vis
+        vessel = mujoco_segmentation(model, data, size, np.array([vis])) == vis
         v_iou = (vessel & r.vessel_mask).sum() / (vessel | r.vessel_mask).sum()
         ious, head_err = [], []
         for k in range(args.poses):
             data.qpos[:] = rng.normal(0.0, 0.15, model.nq)
             mujoco.mj_forward(model, data)
-            seg = _segmentation(model, data, size, size, r.geom_ids)
+            seg = mujoco_segmentation(model, data, size, r.geom_ids)
             theirs = np.isin(seg, r.geom_ids)
             state = state_fn(jnp.asarray(data.geom_xpos), jnp.asarray(data.geom_xmat))
             ours = np.asarray(coverage_fn(state)) > 0.5
             ious.append((ours & theirs).sum() / (ours | theirs).sum())
-            last = _segmentation(model, data, size, size, r.geom_ids, site=head) == head
+            last = mujoco_segmentation(model, data, size, r.geom_ids, site=head) == head
             if last.sum() >= 4:
                 (col, row), _ = r.project(jnp.asarray(data.site_xpos[head]))
                 i, j = np.nonzero(last)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import copy
 import os
+from typing import Any
 
 os.environ.setdefault(
     "MUJOCO_GL", "osmesa"
@@ -17,9 +17,8 @@ import pytest  # noqa: E402
 from helpers import build_render_test_scene  # noqa: E402
 
 from mjxcath.render import TopViewRenderer, init_stack, stack_frames  # noqa: E402
+from mjxcath.render.segmentation import OffscreenGLError, mujoco_segmentation  # noqa: E402
 from mjxcath.sim.phantoms.tube import make_tube  # noqa: E402
-
-HIDDEN_GROUP = 5
 
 
 @pytest.fixture(scope="module")
@@ -39,41 +38,12 @@ def zoom_scene(tube) -> mujoco.MjModel:
     return build_render_test_scene(tube, num_links=30, camera_pos=(0.0, 0.03, 0.12), fovy=40.0)
 
 
-def _mujoco_segmentation(
-    model: mujoco.MjModel,
-    data: mujoco.MjData,
-    size: int | tuple[int, int],
-    show: np.ndarray,
-    site: int | None = None,
-) -> np.ndarray:
-    """MuJoCo's segmentation image (H, W) of geom ids (-1: none), only the geoms in ``show`` drawn
-    (or, with ``site``, only that site: its ids, -1 elsewhere)."""
-    height, width = (size, size) if isinstance(size, int) else size
-    m = copy.copy(model)
-    m.vis.quality.offsamples = 0  # no multisampling: ids must not be blended
-    m.vis.quality.numslices, m.vis.quality.numstacks = 128, 64  # finer sphere/capsule tessellation
-    m.geom_group[:] = HIDDEN_GROUP
-    m.geom_group[show] = 0
+def _mujoco_segmentation(*args: Any, **kwargs: Any) -> np.ndarray:
+    """``mujoco_segmentation``, the test skipped where this machine has no offscreen GL context."""
     try:
-        renderer = mujoco.Renderer(m, height, width)
-    except Exception as e:  # no offscreen GL context on this machine
-        pytest.skip(f"no offscreen OpenGL (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}")
-    try:
-        renderer.enable_segmentation_rendering()
-        opt = mujoco.MjvOption()
-        opt.geomgroup[HIDDEN_GROUP] = 0
-        opt.sitegroup[:] = 0
-        if site is not None:  # draw only this site (every geom hidden)
-            opt.geomgroup[:] = 0
-            m.site_group[:] = 5
-            m.site_group[site] = 0
-            opt.sitegroup[0] = 1
-        renderer.update_scene(data, camera="top_camera", scene_option=opt)
-        seg = renderer.render()
-    finally:
-        renderer.close()
-    kind = mujoco.mjtObj.mjOBJ_GEOM if site is None else mujoco.mjtObj.mjOBJ_SITE
-    return np.where(seg[..., 1] == int(kind), seg[..., 0], -1)
+        return mujoco_segmentation(*args, **kwargs)
+    except OffscreenGLError as e:
+        pytest.skip(str(e))
 
 
 def _random_pose(model: mujoco.MjModel, rng: np.random.Generator, scale: float = 0.15) -> mujoco.MjData:
