@@ -9,6 +9,7 @@ import numpy as np
 
 import mjxcath
 from mjxcath.sim.phantoms import Phantom, TubeParams, make_tube
+from mjxcath.sim.scene import add_phantom_visual
 
 
 @functools.cache
@@ -66,22 +67,10 @@ def build_render_test_scene(
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
     spec.worldbody.add_camera(name="top_camera", pos=list(camera_pos), fovy=fovy)
-    if phantom is not None:
-        spec.add_mesh(
-            name="phantom_visual_mesh",
-            uservert=np.asarray(phantom.visual_vertices, np.float64).reshape(-1).tolist(),
-            userface=np.asarray(phantom.visual_faces, np.int64).reshape(-1).tolist(),
+    if phantom is not None:  # geom group 0 and MuJoCo's default site colour
+        add_phantom_visual(
+            spec, phantom, group=0, rgba=(0.8, 0.3, 0.3, 1.0), target_rgba=(0.5, 0.5, 0.5, 1.0)
         )
-        spec.worldbody.add_geom(
-            name="phantom_visual",
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname="phantom_visual_mesh",
-            contype=0,
-            conaffinity=0,
-            rgba=[0.8, 0.3, 0.3, 1.0],
-        )
-        for name, pos in phantom.targets.items():
-            spec.worldbody.add_site(name=name, pos=np.asarray(pos, float).tolist(), size=[0.002, 0, 0])
     parent = spec.worldbody.add_body(
         name="catheter_mount", pos=list(base_pos), quat=[0.5**0.5, -(0.5**0.5), 0, 0]
     )

@@ -66,6 +66,35 @@ def default_camera_pos(phantom: Phantom) -> np.ndarray:
     return np.array([centre[0], centre[1], hi[2] + height])
 
 
+def add_phantom_visual(
+    spec: mujoco.MjSpec,
+    phantom: Phantom,
+    group: int = VISUAL_GROUP,
+    rgba: tuple[float, ...] = (0.85, 0.75, 0.75, 0.6),
+    target_rgba: tuple[float, ...] = (0.0, 1.0, 0.0, 0.6),
+) -> None:
+    """Add the phantom's visual mesh as the geom ``phantom_visual`` (no contacts, geom group ``group``) and one
+    site per target, named after it, to the world body of ``spec``."""
+    spec.add_mesh(
+        name="phantom_visual_mesh",
+        uservert=np.asarray(phantom.visual_vertices, float).ravel(),
+        userface=np.asarray(phantom.visual_faces, np.int32).ravel(),
+    )
+    spec.worldbody.add_geom(
+        name="phantom_visual",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname="phantom_visual_mesh",
+        contype=0,
+        conaffinity=0,
+        group=group,
+        rgba=list(rgba),
+    )
+    for name, pos in phantom.targets.items():
+        spec.worldbody.add_site(
+            name=name, pos=np.asarray(pos, float), size=[0.002, 0, 0], rgba=list(target_rgba)
+        )
+
+
 def build_scene(catheter: CatheterConfig, phantom: Phantom, physics: PhysicsConfig) -> Scene:
     """Compile catheter, phantom walls and visual mesh, camera and target sites into one model."""
     spec = mujoco.MjSpec()
@@ -119,24 +148,7 @@ def build_scene(catheter: CatheterConfig, phantom: Phantom, physics: PhysicsConf
                 if physics.wall_solimp is not None:
                     g.solimp = np.asarray(physics.wall_solimp, float)
             k += 1
-    spec.add_mesh(
-        name="phantom_visual_mesh",
-        uservert=np.asarray(phantom.visual_vertices, float).ravel(),
-        userface=np.asarray(phantom.visual_faces, np.int32).ravel(),
-    )
-    spec.worldbody.add_geom(
-        name="phantom_visual",
-        type=mujoco.mjtGeom.mjGEOM_MESH,
-        meshname="phantom_visual_mesh",
-        contype=0,
-        conaffinity=0,
-        group=VISUAL_GROUP,
-        rgba=[0.85, 0.75, 0.75, 0.6],
-    )
-    for name, pos in phantom.targets.items():
-        spec.worldbody.add_site(
-            name=name, pos=np.asarray(pos, float), size=[0.002, 0, 0], rgba=[0, 1, 0, 0.6]
-        )
+    add_phantom_visual(spec, phantom)
     cam = spec.worldbody.add_camera(name="top_camera")
     cam.pos = default_camera_pos(phantom)
     cam.quat = [1.0, 0.0, 0.0, 0.0]
