@@ -18,15 +18,17 @@ from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
 from mjxcath.envs.base import Env, State
-from mjxcath.envs.probes import BanditEnv, ImageProbeEnv
+from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, ProbeEnv
 from mjxcath.numpy_policy import NumpyPolicy
 
 # -------------------------------------------------------------------------------------------------------
 # Tiny probe envs (known answers)
 
 
-class PointProbe(Env):
+class PointProbe(ProbeEnv):
     """1-D point mass ``x' = x + 0.2 a``, reward ``-|x|``, time-out after ``horizon`` steps (truncation)."""
+
+    ACTION_SIZE = 1
 
     def __init__(self, horizon: int = 8) -> None:
         self.horizon = horizon
@@ -62,18 +64,6 @@ class PointProbe(Env):
             "final_obs": final_obs,
         }
         return State(None, self._obs(new_x), -jnp.abs(x), trunc, {"abs_x": jnp.abs(x)}, info)
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def observation_shape(self) -> tuple[int, ...]:
-        return (2,)
-
-    @property
-    def dt(self) -> float:
-        return 0.01
 
 
 # -------------------------------------------------------------------------------------------------------

@@ -13,6 +13,8 @@
 the interface the compact-pixel replay uses. Metrics: ``success``, ``distance``; the point-mass envs also
 report ``wall_force`` / ``max_contact_force`` (the part of the commanded motion removed by the box walls).
 All envs auto-reset inside ``step``; ``info["final_obs"]`` holds the last observation of an ended episode.
+Their base ``ProbeEnv`` (no physics, ``dt`` 0.01 s) takes the action size and observation shape from class
+attributes, for tests' own probes too.
 """
 
 from __future__ import annotations
@@ -30,7 +32,27 @@ def _where(mask: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
     return jax.tree.map(lambda x, y: jnp.where(mask, x, y), a, b)
 
 
-class BanditEnv(Env):
+class ProbeEnv(Env):
+    """Base of the probe envs: no physics, 0.01 s per step, the action size and observation shape of the class
+    attributes ``ACTION_SIZE`` and ``OBSERVATION_SHAPE``."""
+
+    ACTION_SIZE: int = 2
+    OBSERVATION_SHAPE: tuple[int, ...] = (2,)
+
+    @property
+    def action_size(self) -> int:
+        return self.ACTION_SIZE
+
+    @property
+    def observation_shape(self) -> tuple[int, ...] | dict[str, tuple[int, ...]]:
+        return self.OBSERVATION_SHAPE
+
+    @property
+    def dt(self) -> float:
+        return 0.01
+
+
+class BanditEnv(ProbeEnv):
     """One-step contextual continuous bandit with optimum ``a*(c) = 0.5 c + (0.3, -0.2)``."""
 
     def optimal_action(self, obs: jax.Array) -> jax.Array:
@@ -63,21 +85,11 @@ class BanditEnv(Env):
         metrics = {"success": (dist < 0.1).astype(jnp.float32), "distance": dist}
         return State(None, self._context(key), -(dist**2), one, metrics, info)
 
-    @property
-    def action_size(self) -> int:
-        return 2
 
-    @property
-    def observation_shape(self) -> tuple[int, ...]:
-        return (2,)
-
-    @property
-    def dt(self) -> float:
-        return 0.01
-
-
-class PointMassEnv(Env):
+class PointMassEnv(ProbeEnv):
     """Reach a random goal in the box [-1, 1]^2 with velocity actions (reward shaped like the paper's)."""
+
+    OBSERVATION_SHAPE = (4,)
 
     def __init__(
         self,
@@ -162,18 +174,6 @@ class PointMassEnv(Env):
         metrics = {"success": success, "distance": dist, "wall_force": push, "max_contact_force": push}
         next_obs = _where(ended, self._obs(new_info["pos"], new_info["goal"]), obs)
         return State(None, next_obs, reward, done, metrics, new_info)
-
-    @property
-    def action_size(self) -> int:
-        return 2
-
-    @property
-    def observation_shape(self) -> tuple[int, ...]:
-        return (4,)
-
-    @property
-    def dt(self) -> float:
-        return 0.01
 
 
 class ImageProbeEnv(PointMassEnv):
