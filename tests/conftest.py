@@ -6,3 +6,8 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+import pytest  # noqa: E402
+
+# the shared checks in helpers.py report their operands on failure, as asserts in the test files do
+pytest.register_assert_rewrite("helpers")

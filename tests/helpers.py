@@ -1,13 +1,23 @@
-"""Small shared builders for the tests (cheap scenes that compile fast on CPU)."""
+"""Small shared builders for the tests: cheap scenes that compile fast on CPU, and the configs and checks of the
+learners' probe runs."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from typing import Any
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
 import mjxcath
+from mjxcath.algos import loop, ppo
+from mjxcath.algos.config import LoopConfig
+from mjxcath.algos.ddpg import DDPGConfig, Learner
+from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
+from mjxcath.envs.probes import BanditEnv
 from mjxcath.sim.phantoms import Phantom, TubeParams, make_tube
 from mjxcath.sim.scene import add_phantom_visual
 
@@ -90,3 +100,114 @@ def build_render_test_scene(
             body.add_site(name="head", pos=[0, 0, 0], size=[radius, 0, 0])
         parent = body
     return spec.compile()
+
+
+# ---- learners on probe envs ----
+
+LOOP_FIELDS = frozenset(f.name for f in dataclasses.fields(LoopConfig))
+
+
+def ddpg_configs(**kw: Any) -> tuple[DDPGConfig, LoopConfig]:
+    """``(DDPGConfig, LoopConfig)`` from one set of keywords (each goes to the config that has the field)."""
+    algo = {k: v for k, v in kw.items() if k not in LOOP_FIELDS}
+    run = {k: v for k, v in kw.items() if k in LOOP_FIELDS}
+    return DDPGConfig(**algo), LoopConfig(**run)
+
+
+#: DDPG on the 1-step bandit: 16 envs for 600 iterations, one update each, no discounting.
+DDPG_BANDIT: dict[str, Any] = dict(
+    num_envs=16,
+    total_steps=16 * 600,
+    log_every=16 * 600,
+    eval_every=0,
+    eval_episodes=256,
+    eval_max_steps=1,
+    updates_per_iteration=1,
+    batch_size=128,
+    replay_size=16 * 200,
+    warmup_steps=16 * 10,
+    learning_starts=16 * 10,
+    gamma=0.0,
+    noise_std=0.3,
+    tau=0.05,
+    actor_lr=1e-3,
+    critic_lr=1e-3,
+    actor_network=NetworkConfig(hidden=(64, 64)),
+    critic_network=NetworkConfig(hidden=(64, 64)),
+)
+
+
+def ddpg_probe_configs(**overrides: Any) -> tuple[DDPGConfig, LoopConfig]:
+    """``ddpg_configs`` of ``DDPG_BANDIT`` with ``overrides``."""
+    return ddpg_configs(**{**DDPG_BANDIT, **overrides})
+
+
+def ddpg_bandit_error(env: BanditEnv, cfg: DDPGConfig, run: LoopConfig, params: Any) -> float:
+    """Mean distance of the deterministic DDPG policy ``params`` from the bandit's optimum a*(c) over a 9 x 9
+    grid of contexts in [-1, 1]^2."""
+    learner = Learner.create(env, cfg, run.num_envs)
+    policy = loop.make_policy_apply(learner.policy_network, learner.policy_output_size, env.action_size)
+    grid = jnp.stack(jnp.meshgrid(jnp.linspace(-1, 1, 9), jnp.linspace(-1, 1, 9)), -1).reshape(-1, 2)
+    err = jnp.linalg.norm(policy(params, grid) - env.optimal_action(grid), axis=-1)
+    return float(err.mean())
+
+
+#: PPO that trains in seconds on CPU: 4-step unrolls, 2 minibatches, 2 epochs, one hidden layer of 32.
+PPO_SMALL = ppo.PPOConfig(
+    unroll_length=4,
+    num_minibatches=2,
+    num_epochs=2,
+    policy_network=NetworkConfig(hidden=(32,)),
+    value_network=NetworkConfig(hidden=(32,)),
+)
+#: A two-layer CNN encoder for 12 x 12 probe images.
+TINY_CNN = NetworkConfig(
+    cnn_channels=(8, 8), cnn_kernels=(3, 3), cnn_strides=(2, 1), cnn_dense=32, hidden=(32,)
+)
+#: PPO on the 1-step bandit (64 envs x 8 steps for 30 iterations, no checkpoints or periodic evaluation).
+PPO_BANDIT = ppo.PPOConfig(
+    unroll_length=8,
+    num_minibatches=4,
+    num_epochs=4,
+    learning_rate=1e-3,
+    entropy_cost=1e-4,
+    policy_network=NetworkConfig(hidden=(64, 64)),
+    value_network=NetworkConfig(hidden=(64, 64)),
+)
+PPO_BANDIT_LOOP = LoopConfig(
+    total_steps=64 * 8 * 30, num_envs=64, log_every=64 * 8, eval_every=0, checkpoint_every=0
+)
+
+
+def leaves_equal(a: Any, b: Any) -> bool:
+    """Whether two pytrees have the same leaves, exactly."""
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def scale_head(policy_params: Any, factor: float) -> Any:
+    """Policy params with the output layer scaled (it is initialised near zero)."""
+    inner = dict(policy_params["params"])
+    inner["head"] = jax.tree.map(lambda x: x * factor, inner["head"])
+    return {"params": inner}
+
+
+def ppo_policy_action(config: ppo.PPOConfig, params: Any, obs: Any, action_size: int) -> jax.Array:
+    """Deterministic action of the params ``ppo.train`` returns, through the shared PolicyNetwork."""
+    out = PolicyNetwork(config.policy_network, 2 * action_size).apply(params, obs)
+    return deterministic_action(out, action_size)
+
+
+def assert_ppo_solves_bandit(config: ppo.PPOConfig, run: LoopConfig) -> dict[str, float]:
+    """Train PPO on the 1-step bandit: the deterministic policy's RMS distance from the optimum a*(c) over 256
+    random contexts is below 0.2 and the evaluation and training episode rewards are above -0.05 (a uniformly
+    random policy scores about -1.1). Returns the final metrics."""
+    env = BanditEnv()
+    params, metrics = ppo.train(env, config, run)
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (256, 2), minval=-1.0, maxval=1.0)
+    err = np.linalg.norm(
+        np.asarray(ppo_policy_action(config, params, obs, 2) - env.optimal_action(obs)), axis=-1
+    )
+    rms = np.sqrt(np.mean(err**2))
+    assert rms < 0.2, rms
+    assert metrics["eval/episode_reward"] > -0.05 and metrics["train/episode_reward"] > -0.05, metrics
+    return metrics

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import ddpg_bandit_error, ddpg_configs, ddpg_probe_configs
 
 from mjxcath.algos import acting, loop, replay
 from mjxcath.algos.checkpoint import latest_checkpoint, restore_checkpoint
@@ -25,14 +26,6 @@ from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, PointMassEnv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = NetworkConfig(hidden=(16, 16))
-LOOP_FIELDS = {f.name for f in dataclasses.fields(LoopConfig)}
-
-
-def _configs(**kw: object) -> tuple[DDPGConfig, LoopConfig]:
-    """``(DDPGConfig, LoopConfig)`` from one set of keywords (each goes to the config that has the field)."""
-    algo = {k: v for k, v in kw.items() if k not in LOOP_FIELDS}
-    run = {k: v for k, v in kw.items() if k in LOOP_FIELDS}
-    return DDPGConfig(**algo), LoopConfig(**run)  # type: ignore[arg-type]
 
 
 def _iterations(cfg: DDPGConfig, run: LoopConfig) -> int:
@@ -59,7 +52,7 @@ def _tiny(**kw: object) -> tuple[DDPGConfig, LoopConfig]:
         critic_network=SMALL,
     )
     base.update(kw)
-    return _configs(**base)
+    return ddpg_configs(**base)
 
 
 # ---- losses ----
@@ -171,35 +164,10 @@ def test_bootstrap_on_truncation_not_termination() -> None:
 def test_ddpg_solves_bandit() -> None:
     """Reaches the known optimum a*(c) = 0.5 c + (0.3, -0.2) of the 1-step contextual bandit."""
     env = BanditEnv()
-    net = NetworkConfig(hidden=(64, 64))
-    e, iters = 16, 600
-    cfg, run = _configs(
-        num_envs=e,
-        updates_per_iteration=1,
-        total_steps=e * iters,
-        batch_size=128,
-        replay_size=e * 200,
-        warmup_steps=e * 10,
-        learning_starts=e * 10,
-        gamma=0.0,
-        noise_std=0.3,
-        tau=0.05,
-        actor_lr=1e-3,
-        critic_lr=1e-3,
-        log_every=e * iters,
-        eval_every=0,
-        eval_episodes=256,
-        eval_max_steps=1,
-        checkpoint_every=0,
-        actor_network=net,
-        critic_network=net,
-    )
+    cfg, run = ddpg_probe_configs(checkpoint_every=0)
     params, metrics = train(env, cfg, run)
-    learner = Learner.create(env, cfg, run.num_envs)
-    policy = loop.make_policy_apply(learner.policy_network, learner.policy_output_size, env.action_size)
-    grid = jnp.stack(jnp.meshgrid(jnp.linspace(-1, 1, 9), jnp.linspace(-1, 1, 9)), -1).reshape(-1, 2)
-    err = jnp.linalg.norm(policy(params, grid) - env.optimal_action(grid), axis=-1)
-    assert float(err.mean()) < 0.15, float(err.mean())
+    err = ddpg_bandit_error(env, cfg, run, params)
+    assert err < 0.15, err
     assert metrics["eval/distance"] < 0.15 and metrics["eval/episode_reward"] > -0.03
 
 
@@ -207,11 +175,8 @@ def test_ddpg_solves_bandit() -> None:
 def test_ddpg_solves_pointmass() -> None:
     """Point-mass reaching with the paper-like reward: success in most evaluation episodes."""
     env = PointMassEnv()
-    net = NetworkConfig(hidden=(64, 64))
     e, iters = 16, 1500
-    cfg, run = _configs(
-        num_envs=e,
-        updates_per_iteration=1,
+    cfg, run = ddpg_probe_configs(
         total_steps=e * iters,
         batch_size=256,
         replay_size=e * 2000,
@@ -219,17 +184,11 @@ def test_ddpg_solves_pointmass() -> None:
         learning_starts=e * 50,
         gamma=0.95,
         n_step=3,
-        noise_std=0.3,
         tau=0.01,
-        actor_lr=1e-3,
-        critic_lr=1e-3,
         log_every=e * 500,
-        eval_every=0,
         eval_episodes=64,
         eval_max_steps=30,
         checkpoint_every=0,
-        actor_network=net,
-        critic_network=net,
     )
     _, metrics = train(env, cfg, run)
     assert metrics["eval/success_rate"] >= 0.9, metrics
@@ -386,7 +345,7 @@ def test_no_evaluation_when_eval_episodes_is_zero() -> None:
     with pytest.raises(ValueError, match="eval_episodes must be >= 0"):
         LoopConfig(eval_episodes=-1)
     e = 8
-    cfg, run = _configs(
+    cfg, run = ddpg_configs(
         num_envs=e, total_steps=e * 4, batch_size=8, replay_size=e * 8, warmup_steps=e, learning_starts=e,
         updates_per_iteration=1,
         log_every=e * 2, eval_every=e * 2, eval_episodes=0, checkpoint_every=0,

@@ -8,10 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import ddpg_bandit_error, ddpg_probe_configs
 
-from mjxcath.algos import augment, loop
-from mjxcath.algos.config import LoopConfig
-from mjxcath.algos.ddpg import DDPGConfig, Learner, train
+from mjxcath.algos import augment
+from mjxcath.algos.ddpg import Learner, train
 from mjxcath.algos.ddpg.losses import target_value
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
@@ -46,35 +46,12 @@ def test_td3_target_by_hand():
     assert float(big.min()) >= 0.6 - 1e-6 and float(big.max()) <= 1.0
 
 
-def _bandit_configs(**kw):
-    e = 16
-    cfg = dict(
-        updates_per_iteration=1,
-        batch_size=128,
-        replay_size=e * 200,
-        warmup_steps=e * 10,
-        learning_starts=e * 10,
-        gamma=0.0,
-        noise_std=0.3,
-        tau=0.05,
-        actor_lr=1e-3,
-        critic_lr=1e-3,
-        actor_network=NetworkConfig(hidden=(64, 64)),
-        critic_network=NetworkConfig(hidden=(64, 64)),
-    )
-    cfg.update(kw)
-    run = LoopConfig(
-        num_envs=e, total_steps=e * 600, log_every=e * 600, eval_every=0, eval_episodes=256, eval_max_steps=1
-    )
-    return DDPGConfig(**cfg), run
-
-
 def test_td3_options_solve_the_bandit():
     """Twin critics, target smoothing, a delayed actor, LayerNorm and a noise schedule together still reach the
     bandit's known optimum a*(c) = 0.5 c + (0.3, -0.2)."""
     env = BanditEnv()
     ln = NetworkConfig(hidden=(64, 64), layer_norm=True)
-    cfg, run = _bandit_configs(
+    cfg, run = ddpg_probe_configs(
         twin_critics=True,
         target_noise=0.1,
         actor_delay=2,
@@ -84,11 +61,8 @@ def test_td3_options_solve_the_bandit():
         noise_decay_steps=4000,
     )
     params, metrics = train(env, cfg, run)
-    learner = Learner.create(env, cfg, run.num_envs)
-    policy = loop.make_policy_apply(learner.policy_network, learner.policy_output_size, env.action_size)
-    grid = jnp.stack(jnp.meshgrid(jnp.linspace(-1, 1, 9), jnp.linspace(-1, 1, 9)), -1).reshape(-1, 2)
-    err = jnp.linalg.norm(policy(params, grid) - env.optimal_action(grid), axis=-1)
-    assert float(err.mean()) < 0.15, float(err.mean())
+    err = ddpg_bandit_error(env, cfg, run, params)
+    assert err < 0.15, err
     # gamma = 0: the value of the policy at a reset state is its one-step reward (critic calibration)
     assert abs(metrics["eval/value_reset"] - metrics["eval/discounted_return"]) < 0.05, metrics
     assert metrics["eval/discounted_return"] == pytest.approx(metrics["eval/episode_reward"], rel=1e-5)
@@ -96,7 +70,9 @@ def test_td3_options_solve_the_bandit():
 
 def test_actor_updates_every_actor_delay_steps_and_noise_schedule():
     env = BanditEnv()
-    cfg, run = _bandit_configs(actor_delay=3, twin_critics=True, noise_std_final=0.1, noise_decay_steps=100)
+    cfg, run = ddpg_probe_configs(
+        actor_delay=3, twin_critics=True, noise_std_final=0.1, noise_decay_steps=100
+    )
     learner = Learner.create(env, cfg, run.num_envs)
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     ts = jax.jit(learner.collect)(ts, jax.random.PRNGKey(1))[0]

@@ -12,13 +12,22 @@ import numpy as np
 import pytest
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo.networks import make_inference_fn
+from helpers import (
+    PPO_BANDIT,
+    PPO_BANDIT_LOOP,
+    PPO_SMALL,
+    TINY_CNN,
+    assert_ppo_solves_bandit,
+    leaves_equal,
+    ppo_policy_action,
+    scale_head,
+)
 
 from mjxcath.algos import checkpoint, loop, ppo
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.export import export_policy
-from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_action
 from mjxcath.envs.base import Env, State
-from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, ProbeEnv
+from mjxcath.envs.probes import ImageProbeEnv, ProbeEnv
 from mjxcath.numpy_policy import NumpyPolicy
 
 # -------------------------------------------------------------------------------------------------------
@@ -126,13 +135,6 @@ def test_gae_matches_python_loop_with_truncation_and_termination() -> None:
     assert np.isclose(adv[5, 1], rewards[5, 1] - values[5, 1], atol=1e-5)
 
 
-SMALL = ppo.PPOConfig(
-    unroll_length=4,
-    num_minibatches=2,
-    num_epochs=2,
-    policy_network=NetworkConfig(hidden=(32,)),
-    value_network=NetworkConfig(hidden=(32,)),
-)
 BATCH = 16 * 4  # num_envs * unroll_length: env steps per iteration
 SMALL_LOOP = LoopConfig(
     total_steps=BATCH * 6,
@@ -148,7 +150,7 @@ SMALL_LOOP = LoopConfig(
 def test_rollout_bootstraps_on_final_obs_value() -> None:
     """The value target of a time-out step is V(final_obs), not V(first obs of the next episode)."""
     env = PointProbe(horizon=3)
-    config = dataclasses.replace(SMALL, unroll_length=7, num_minibatches=1)
+    config = dataclasses.replace(PPO_SMALL, unroll_length=7, num_minibatches=1)
     learner = ppo.Learner.create(env, config, num_envs=4)
     nets = learner.nets
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
@@ -168,41 +170,10 @@ def test_rollout_bootstraps_on_final_obs_value() -> None:
 # Learning, determinism, resume
 
 
-BANDIT = ppo.PPOConfig(
-    unroll_length=8,
-    num_minibatches=4,
-    num_epochs=4,
-    learning_rate=1e-3,
-    entropy_cost=1e-4,
-    policy_network=NetworkConfig(hidden=(64, 64)),
-    value_network=NetworkConfig(hidden=(64, 64)),
-)
-BANDIT_LOOP = LoopConfig(
-    total_steps=64 * 8 * 30, num_envs=64, log_every=64 * 8, eval_every=0, checkpoint_every=0
-)
-
-
-def _policy_action(config: ppo.PPOConfig, params: Any, obs: Any, action_size: int) -> jax.Array:
-    """Deterministic action of the params ``train`` returns, through the shared PolicyNetwork."""
-    out = PolicyNetwork(config.policy_network, 2 * action_size).apply(params, obs)
-    return deterministic_action(out, action_size)
-
-
 def test_ppo_solves_bandit_probe() -> None:
     """The shared 1-step bandit probe: the deterministic policy gets close to the known optimum a*(c)."""
-    env = BanditEnv()
-    params, metrics = ppo.train(env, BANDIT, BANDIT_LOOP)
-    obs = jax.random.uniform(jax.random.PRNGKey(3), (256, 2), minval=-1.0, maxval=1.0)
-    err = np.linalg.norm(
-        np.asarray(_policy_action(BANDIT, params, obs, 2) - env.optimal_action(obs)), axis=-1
-    )
-    # a uniformly random policy scores about -1.1 (measured for seeds 0-2: RMS error 0.05-0.15, eval > -0.035)
-    assert np.sqrt(np.mean(err**2)) < 0.2, np.sqrt(np.mean(err**2))
-    assert metrics["eval/episode_reward"] > -0.05 and metrics["train/episode_reward"] > -0.05, metrics
-
-
-def _leaves_equal(a: Any, b: Any) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    # measured for seeds 0-2: RMS error 0.05-0.15, eval > -0.035
+    assert_ppo_solves_bandit(PPO_BANDIT, PPO_BANDIT_LOOP)
 
 
 def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
@@ -211,34 +182,38 @@ def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     env = PointProbe(horizon=5)
     calls: list[tuple[int, dict[str, float]]] = []
     full, m_full = ppo.train(
-        env, SMALL, SMALL_LOOP, run_dir=str(tmp_path / "full"), progress_fn=lambda s, m: calls.append((s, m))
+        env,
+        PPO_SMALL,
+        SMALL_LOOP,
+        run_dir=str(tmp_path / "full"),
+        progress_fn=lambda s, m: calls.append((s, m)),
     )
-    again, m_again = ppo.train(env, SMALL, SMALL_LOOP)
-    assert _leaves_equal(full, again)
+    again, m_again = ppo.train(env, PPO_SMALL, SMALL_LOOP)
+    assert leaves_equal(full, again)
     assert m_full == pytest.approx(m_again, nan_ok=True)
 
     half = dataclasses.replace(SMALL_LOOP, total_steps=SMALL_LOOP.checkpoint_every)
     run = str(tmp_path / "resumed")
-    ppo.train(env, SMALL, half, run_dir=run)
+    ppo.train(env, PPO_SMALL, half, run_dir=run)
     assert checkpoint.latest_checkpoint(run) == SMALL_LOOP.checkpoint_every
     steps: list[int] = []
     resumed, _ = ppo.train(
-        env, SMALL, SMALL_LOOP, run_dir=run, resume=True, progress_fn=lambda s, m: steps.append(s)
+        env, PPO_SMALL, SMALL_LOOP, run_dir=run, resume=True, progress_fn=lambda s, m: steps.append(s)
     )
     assert steps[0] == SMALL_LOOP.checkpoint_every + BATCH  # it did not start over
-    assert _leaves_equal(full, resumed)
+    assert leaves_equal(full, resumed)
     # the whole final training state (params, optimiser, normaliser, envs, rng) is the same
-    learner = ppo.Learner.create(env, SMALL, SMALL_LOOP.num_envs)
+    learner = ppo.Learner.create(env, PPO_SMALL, SMALL_LOOP.num_envs)
     target = jax.jit(learner.init)(jax.random.PRNGKey(SMALL_LOOP.seed))
     iterations = loop.num_iterations(SMALL_LOOP.total_steps, BATCH)
     ts_full = ppo.restore_train_state(str(tmp_path / "full"), target, iterations * BATCH)
     ts_resumed = ppo.restore_train_state(run, target, iterations * BATCH)
     assert int(ts_full.iteration) == iterations
-    assert _leaves_equal(ts_full, ts_resumed)
-    assert not _leaves_equal(ts_full.params, target.params)
+    assert leaves_equal(ts_full, ts_resumed)
+    assert not leaves_equal(ts_full.params, target.params)
     cfg, restored, out_size = ppo.restore_policy(run, env)
-    assert cfg == SMALL.policy_network and out_size == 2 and _leaves_equal(restored, resumed)
-    assert checkpoint.load_config(run, ppo.PPOConfig) == ("ppo", SMALL)
+    assert cfg == PPO_SMALL.policy_network and out_size == 2 and leaves_equal(restored, resumed)
+    assert checkpoint.load_config(run, ppo.PPOConfig) == ("ppo", PPO_SMALL)
     assert checkpoint.load_loop_config(run) == SMALL_LOOP
     assert os.path.exists(os.path.join(run, "policy.npz"))
 
@@ -257,20 +232,13 @@ def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     assert len(lengths) >= 4 and all(v == 5.0 for v in lengths)
     # a different seed gives different initial parameters
     ts1 = jax.jit(learner.init)(jax.random.PRNGKey(1))
-    assert not _leaves_equal(target.params, ts1.params)
-
-
-def _scale_head(policy_params: Any, factor: float) -> Any:
-    """Policy params with the output layer scaled (it is initialised near zero)."""
-    inner = dict(policy_params["params"])
-    inner["head"] = jax.tree.map(lambda x: x * factor, inner["head"])
-    return {"params": inner}
+    assert not leaves_equal(target.params, ts1.params)
 
 
 def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     """policy.npz with the running normaliser folded into the first layer gives the JAX action within 1e-5."""
     env = PointProbe(horizon=5)
-    learner = ppo.Learner.create(env, SMALL, SMALL_LOOP.num_envs)
+    learner = ppo.Learner.create(env, PPO_SMALL, SMALL_LOOP.num_envs)
     nets = learner.nets
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     batch = jax.random.normal(jax.random.PRNGKey(2), (500, 2)) * jnp.array([2.0, 0.5]) + jnp.array(
@@ -278,8 +246,8 @@ def test_exported_numpy_policy_matches_jax_state_obs(tmp_path: Any) -> None:
     )
     params = ppo.PPOPolicyParams(running_statistics.update(ts.normalizer, batch), ts.params.policy, None)
     # make the policy output non-trivial (the head is initialised near zero)
-    params = params._replace(policy=_scale_head(params.policy, 30.0))
-    path = _export(str(tmp_path), SMALL, params, env.action_size, learner.example_obs)
+    params = params._replace(policy=scale_head(params.policy, 30.0))
+    path = _export(str(tmp_path), PPO_SMALL, params, env.action_size, learner.example_obs)
     obs = jax.random.normal(jax.random.PRNGKey(4), (64, 2)) * 3.0
     want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
     got = NumpyPolicy(path)(np.asarray(obs))
@@ -306,16 +274,11 @@ def _final_train_state(run_dir: str, env: Env, config: ppo.PPOConfig, num_envs: 
     return ppo.restore_train_state(run_dir, jax.jit(learner.init)(jax.random.PRNGKey(0)))
 
 
-TINY_CNN = NetworkConfig(
-    cnn_channels=(8, 8), cnn_kernels=(3, 3), cnn_strides=(2, 1), cnn_dense=32, hidden=(32,)
-)
-
-
 def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None:
     """Through train() on {"pixels", "state"} observations (CNN encoder; state features after the pixels'):
     the returned params, policy.npz and the JAX policy with its normaliser agree within 1e-5."""
     env = ImageProbeEnv(size=12, obs_type="dict", episode_length=5)
-    config = dataclasses.replace(SMALL, policy_network=TINY_CNN, value_network=TINY_CNN)
+    config = dataclasses.replace(PPO_SMALL, policy_network=TINY_CNN, value_network=TINY_CNN)
     run = dataclasses.replace(SMALL_LOOP, total_steps=BATCH * 2)
     folded, _ = ppo.train(env, config, run, run_dir=str(tmp_path))
     params = ppo.policy_params_of(_final_train_state(str(tmp_path), env, config, run.num_envs))
@@ -324,12 +287,12 @@ def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None
     nets = ppo.make_networks(env.observation_shape, env.action_size, config, example)
     obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 32)).obs
     want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
-    np.testing.assert_allclose(_policy_action(config, folded, obs, 2), want, atol=1e-5)
+    np.testing.assert_allclose(ppo_policy_action(config, folded, obs, 2), want, atol=1e-5)
     np.testing.assert_allclose(
         NumpyPolicy(str(tmp_path / "policy.npz"))(jax.tree.map(np.asarray, obs)), want, atol=1e-5
     )
     # a larger output layer, so the comparison is not near zero
-    params = params._replace(policy=_scale_head(params.policy, 30.0))
+    params = params._replace(policy=scale_head(params.policy, 30.0))
     want = np.asarray(ppo.deterministic_action(nets, params.normalizer, params.policy, obs))
     got = NumpyPolicy(_export(str(tmp_path / "x.npz"), config, params, 2, example))
     got = got(jax.tree.map(np.asarray, obs))
@@ -384,7 +347,7 @@ def test_ppo_on_tiny_navigation_env_checkpoints_mjx_state(tmp_path: Any) -> None
     assert int(ts.iteration) == 2
     assert any(x.size == 0 for x in jax.tree.leaves(ts.env_state.data))
     cfg, restored, _ = ppo.restore_policy(str(tmp_path), env)
-    assert _leaves_equal(restored, folded)
+    assert leaves_equal(restored, folded)
 
 
 def test_no_evaluation_when_eval_episodes_is_zero() -> None:
@@ -393,6 +356,8 @@ def test_no_evaluation_when_eval_episodes_is_zero() -> None:
         dataclasses.replace(SMALL_LOOP, eval_episodes=-1)
     logged: list[dict] = []
     run = dataclasses.replace(SMALL_LOOP, eval_episodes=0, checkpoint_every=0)
-    _, metrics = ppo.train(PointProbe(horizon=3), SMALL, run, progress_fn=lambda s, m: logged.append(dict(m)))
+    _, metrics = ppo.train(
+        PointProbe(horizon=3), PPO_SMALL, run, progress_fn=lambda s, m: logged.append(dict(m))
+    )
     assert len(logged) == loop.num_iterations(run.total_steps, BATCH)
     assert not any(k.startswith("eval/") for m in logged for k in m) and "train/episode_reward" in metrics

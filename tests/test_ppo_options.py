@@ -12,28 +12,21 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics
+from helpers import (
+    PPO_BANDIT,
+    PPO_BANDIT_LOOP,
+    PPO_SMALL,
+    TINY_CNN,
+    assert_ppo_solves_bandit,
+    leaves_equal,
+    scale_head,
+)
 
 from mjxcath.algos import checkpoint, ppo
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, ValueNetwork, deterministic_action
-from mjxcath.envs.probes import BanditEnv, ImageProbeEnv, PointMassEnv
+from mjxcath.envs.probes import ImageProbeEnv, PointMassEnv
 from mjxcath.numpy_policy import NumpyPolicy
-
-SMALL = ppo.PPOConfig(
-    unroll_length=4,
-    num_minibatches=2,
-    num_epochs=2,
-    policy_network=NetworkConfig(hidden=(32,)),
-    value_network=NetworkConfig(hidden=(32,)),
-)
-TINY_CNN = NetworkConfig(
-    cnn_channels=(8, 8), cnn_kernels=(3, 3), cnn_strides=(2, 1), cnn_dense=32, hidden=(32,)
-)
-
-
-def _leaves_equal(a: Any, b: Any) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
-
 
 # -------------------------------------------------------------------------------------------------------
 # Reward normalisation
@@ -70,7 +63,7 @@ def test_reward_normalization_in_the_rollout_and_value_in_reward_units() -> None
     """The rollout's rewards are the env's divided by the normaliser's std (times reward_scaling), and
     ``Learner.value`` multiplies the value network back into env-reward units."""
     env = PointMassEnv(episode_length=5)
-    cfg = dataclasses.replace(SMALL, reward_normalization=True, reward_scaling=0.5, unroll_length=6)
+    cfg = dataclasses.replace(PPO_SMALL, reward_normalization=True, reward_scaling=0.5, unroll_length=6)
     learner = ppo.Learner.create(env, cfg, num_envs=4)
     ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
     assert ts.reward_norm is not None and ts.reward_norm.returns.shape == (4,)
@@ -85,7 +78,7 @@ def test_reward_normalization_in_the_rollout_and_value_in_reward_units() -> None
         state, scaled = ppo.update_reward_norm(state, s.reward, s.done, cfg.discounting)
         np.testing.assert_allclose(np.asarray(data.reward[t]), 0.5 * np.asarray(scaled), rtol=1e-5)
     assert data.reward.shape == (cfg.unroll_length, 4)
-    assert _leaves_equal(state, ts2.reward_norm)
+    assert leaves_equal(state, ts2.reward_norm)
     obs = ts2.env_state.obs
     v = learner.nets.value_network.apply(ts2.normalizer, ts2.params.value, obs)
     np.testing.assert_allclose(
@@ -93,7 +86,7 @@ def test_reward_normalization_in_the_rollout_and_value_in_reward_units() -> None
     )
     assert learner.discount == cfg.discounting
     # without normalisation only reward_scaling is undone
-    plain = ppo.Learner.create(env, SMALL, num_envs=4)
+    plain = ppo.Learner.create(env, PPO_SMALL, num_envs=4)
     ts_plain = jax.jit(plain.init)(jax.random.PRNGKey(0))
     assert ts_plain.reward_norm is None
     np.testing.assert_allclose(
@@ -107,15 +100,15 @@ def test_reward_normalization_in_the_rollout_and_value_in_reward_units() -> None
 
 
 def test_linear_lr_schedule_values_and_the_optimiser_follows_it() -> None:
-    cfg = dataclasses.replace(SMALL, learning_rate=1e-3, lr_schedule="linear")  # 4 updates per iteration
+    cfg = dataclasses.replace(PPO_SMALL, learning_rate=1e-3, lr_schedule="linear")  # 4 updates per iteration
     per = cfg.updates_per_iteration
     assert per == 4
     schedule = ppo.make_lr_schedule(cfg, num_iterations=4)
     counts = [0, per - 1, per, 3 * per + 1, 4 * per, 9 * per]
     got = [float(schedule(jnp.int32(c))) for c in counts]
     np.testing.assert_allclose(got, [1e-3, 1e-3, 7.5e-4, 2.5e-4, 0.0, 0.0], rtol=1e-6, atol=1e-12)
-    const = ppo.make_lr_schedule(SMALL, None)
-    assert float(const(jnp.int32(1000))) == pytest.approx(SMALL.learning_rate)
+    const = ppo.make_lr_schedule(PPO_SMALL, None)
+    assert float(const(jnp.int32(1000))) == pytest.approx(PPO_SMALL.learning_rate)
     with pytest.raises(ValueError, match="total_steps"):
         ppo.Learner.create(PointMassEnv(), cfg, num_envs=16)
     # 16 envs * 4 steps = 64 per iteration: 200 steps -> 4 iterations
@@ -149,7 +142,7 @@ def test_orthogonal_init_statistics() -> None:
     (policy 0.01, value 1.0), zero biases; the policy's std bias still gives init_noise_std."""
     orth = NetworkConfig(init="orthogonal", hidden=(32, 32), state_hidden=(32,), head_init_scale=0.01)
     cfg = dataclasses.replace(
-        SMALL,
+        PPO_SMALL,
         init_noise_std=0.5,
         policy_network=orth,
         value_network=dataclasses.replace(orth, head_init_scale=1.0),
@@ -200,19 +193,13 @@ class ProprioImageProbe(ImageProbeEnv):
         return {"pixels": (self.size, self.size, 1), "proprio": (2,), "state": (5,)}
 
 
-def _scale_head(policy_params: Any, factor: float) -> Any:
-    inner = dict(policy_params["params"])
-    inner["head"] = jax.tree.map(lambda x: x * factor, inner["head"])
-    return {"params": inner}
-
-
 def test_asymmetric_value_on_privileged_state_end_to_end(tmp_path: Any) -> None:
     """Policy on ("pixels", "proprio"), value on ("state",) through train(): each network has only its inputs'
     parameters, both float leaves are normalised, the exported policy needs no state and matches the JAX policy
     with its normaliser, and the critic's value feeds the calibration metrics."""
     env = ProprioImageProbe(size=12, episode_length=5)
     cfg = dataclasses.replace(
-        SMALL,
+        PPO_SMALL,
         policy_network=dataclasses.replace(TINY_CNN, obs_keys=("pixels", "proprio")),
         value_network=NetworkConfig(hidden=(32,), obs_keys=("state",)),
         reward_normalization=True,
@@ -254,7 +241,7 @@ def test_asymmetric_value_on_privileged_state_end_to_end(tmp_path: Any) -> None:
     out = PolicyNetwork(cfg.policy_network, 4).apply(folded, obs)
     np.testing.assert_allclose(deterministic_action(out, 2), want, atol=1e-5)
     # with a larger head, so the comparison is not near zero
-    params = ppo.PPOPolicyParams(ts.normalizer, _scale_head(ts.params.policy, 30.0), None)
+    params = ppo.PPOPolicyParams(ts.normalizer, scale_head(ts.params.policy, 30.0), None)
     want = np.asarray(ppo.deterministic_action(learner.nets, params.normalizer, params.policy, obs))
     got = PolicyNetwork(cfg.policy_network, 4).apply(
         ppo.deterministic_policy_params(cfg, params, learner.example_obs), no_state
@@ -302,7 +289,7 @@ def test_fold_normalizer_every_float_leaf_the_policy_reads(net: NetworkConfig) -
 
 def test_augment_shift_changes_the_update_not_the_rollout() -> None:
     env = ImageProbeEnv(size=12, obs_type="pixels", episode_length=5)
-    base = dataclasses.replace(SMALL, policy_network=TINY_CNN, value_network=TINY_CNN)
+    base = dataclasses.replace(PPO_SMALL, policy_network=TINY_CNN, value_network=TINY_CNN)
     results = {}
     for shift in (0, 2):
         learner = ppo.Learner.create(env, dataclasses.replace(base, augment_shift=shift), num_envs=8)
@@ -310,8 +297,8 @@ def test_augment_shift_changes_the_update_not_the_rollout() -> None:
         results[shift] = jax.jit(learner.train_iteration)(ts)[:2]
     (ts0, m0), (ts2, m2) = results[0], results[2]
     assert m0["reward_per_step"] == m2["reward_per_step"] and m0["value_mean"] == m2["value_mean"]
-    assert _leaves_equal(ts0.env_state.obs, ts2.env_state.obs)
-    assert not _leaves_equal(ts0.params, ts2.params)
+    assert leaves_equal(ts0.env_state.obs, ts2.env_state.obs)
+    assert not leaves_equal(ts0.params, ts2.params)
     with pytest.raises(ValueError, match="augment_shift"):
         ppo.PPOConfig(augment_shift=-1)
 
@@ -322,15 +309,15 @@ def test_training_diagnostics() -> None:
     env = PointMassEnv(episode_length=5)
     got = {}
     for clip in (1e-8, 0.0):
-        learner = ppo.Learner.create(env, dataclasses.replace(SMALL, max_grad_norm=clip), num_envs=8)
+        learner = ppo.Learner.create(env, dataclasses.replace(PPO_SMALL, max_grad_norm=clip), num_envs=8)
         ts = jax.jit(learner.init)(jax.random.PRNGKey(0))
         got[clip] = jax.jit(learner.train_iteration)(ts)[1]
     m = got[1e-8]
     for k in ("grad_clipped", "grad_norm", "approx_kl", "clip_fraction", "explained_variance", "policy_std"):
         assert k in m and np.isfinite(float(m[k])), k
     assert float(m["grad_clipped"]) == 1.0 and float(got[0.0]["grad_clipped"]) == 0.0
-    assert float(m["learning_rate"]) == pytest.approx(SMALL.learning_rate)
-    assert float(m["policy_std"]) == pytest.approx(SMALL.init_noise_std, rel=0.05)
+    assert float(m["learning_rate"]) == pytest.approx(PPO_SMALL.learning_rate)
+    assert float(m["policy_std"]) == pytest.approx(PPO_SMALL.init_noise_std, rel=0.05)
     assert float(m["approx_kl"]) >= -1e-6 and 0.0 <= float(m["clip_fraction"]) <= 1.0
     v = jnp.array([1.0, 2.0, 3.0, 4.0])
     assert float(ppo.explained_variance(v, v)) == 1.0
@@ -342,36 +329,19 @@ def test_training_diagnostics() -> None:
 # Learning and resume with the options on
 
 
-BANDIT = ppo.PPOConfig(
-    unroll_length=8,
-    num_minibatches=4,
-    num_epochs=4,
-    learning_rate=1e-3,
-    entropy_cost=1e-4,
+BANDIT = dataclasses.replace(
+    PPO_BANDIT,
     reward_normalization=True,
     lr_schedule="linear",
     augment_shift=2,  # float observations: a no-op
     policy_network=NetworkConfig(hidden=(64, 64), init="orthogonal"),
     value_network=NetworkConfig(hidden=(64, 64), init="orthogonal", head_init_scale=1.0),
 )
-BANDIT_LOOP = LoopConfig(
-    total_steps=64 * 8 * 30,
-    num_envs=64,
-    log_every=64 * 8 * 10,
-    eval_every=0,
-    eval_episodes=64,
-    checkpoint_every=0,
-)
+BANDIT_LOOP = dataclasses.replace(PPO_BANDIT_LOOP, log_every=64 * 8 * 10, eval_episodes=64)
 
 
 def test_ppo_with_the_options_solves_bandit_probe() -> None:
-    env = BanditEnv()
-    params, metrics = ppo.train(env, BANDIT, BANDIT_LOOP)
-    obs = jax.random.uniform(jax.random.PRNGKey(3), (256, 2), minval=-1.0, maxval=1.0)
-    out = PolicyNetwork(BANDIT.policy_network, 4).apply(params, obs)
-    err = np.linalg.norm(np.asarray(deterministic_action(out, 2) - env.optimal_action(obs)), axis=-1)
-    assert np.sqrt(np.mean(err**2)) < 0.2, np.sqrt(np.mean(err**2))
-    assert metrics["eval/episode_reward"] > -0.05 and metrics["train/episode_reward"] > -0.05, metrics
+    metrics = assert_ppo_solves_bandit(BANDIT, BANDIT_LOOP)
     assert metrics["train/learning_rate"] < BANDIT.learning_rate / 2  # decayed
     # the critic's value at the reset states, in env-reward units (every reward is <= 0). It lags the improving
     # policy here (measured: -0.08 against returns of -0.01; without the options -0.01 to -0.03 against -0.005),
@@ -387,7 +357,7 @@ def test_resume_is_exact_with_the_options(tmp_path: Any) -> None:
     (reward normaliser, linear schedule, augmentation, orthogonal init and an asymmetric critic included)."""
     env = ImageProbeEnv(size=12, obs_type="dict", episode_length=5)
     cfg = dataclasses.replace(
-        SMALL,
+        PPO_SMALL,
         reward_normalization=True,
         lr_schedule="linear",
         augment_shift=1,
@@ -424,4 +394,4 @@ def test_resume_is_exact_with_the_options(tmp_path: Any) -> None:
     full = ppo.restore_train_state(str(tmp_path / "full"), target)
     cut = ppo.restore_train_state(str(tmp_path / "cut"), target)
     assert int(full.iteration) == 4 and float(full.reward_norm.count) > 1.0
-    assert _leaves_equal(full, cut)
+    assert leaves_equal(full, cut)
