@@ -128,8 +128,8 @@ def has_distribution(meta: dict[str, Any]) -> bool:
 
 
 def obs_type_of(meta: dict[str, Any]) -> str:
-    """The ``navigate`` env's ``obs_type`` a policy was exported for: ``"both"`` (dict of image and state),
-    ``"pixels"`` (one HWC image) or ``"state"`` (one vector)."""
+    """The ``navigate`` env's ``obs_type`` a policy was exported for: ``"both"`` (a dict with image and state),
+    ``"pixels"`` (one HWC image, or a dict of image and proprioception) or ``"state"`` (one vector)."""
     if meta.get("dict_obs"):
-        return "both"
+        return "both" if "state" in meta["obs_spec"] else "pixels"
     return "pixels" if len(next(iter(meta["obs_spec"].values()))["shape"]) == 3 else "state"

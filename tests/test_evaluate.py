@@ -186,7 +186,7 @@ def _tiny_run(root, name: str, init_seed: int, steps: int = 6, algo: str = "ddpg
 
 def _tiny_nav(**kw: Any) -> NavConfig:
     """The tiny catheter in the test tube from 64 x 64 pixels (MuJoCo C)."""
-    base = dict(phantom="tube", target="branch", obs_type="pixels", sim="tiny", impl="c")
+    base = dict(phantom="tube", target="branch", obs_type="pixels", sim="tiny", impl="c", proprio=False)
     return NavConfig(**{**base, "image_size": 64, **kw})
 
 
@@ -379,16 +379,18 @@ def test_evaluate_takes_the_policys_env_and_checks_it_before_building_one(tmp_pa
     )
     with pytest.raises(SystemExit, match="observes 'pixels' but the env config gives obs_type 'state'"):
         resolve("--env.obs-type", "state")
-    bare = str(tmp_path / "bare.npz")  # no env recorded: the training default (128 x 128 pixels)
-    obs128 = np.zeros((128, 128, 1), np.uint8)
+    bare = str(tmp_path / "bare.npz")  # no env recorded: the training default (128 x 128 pixels + proprio)
+    obs128 = {"pixels": np.zeros((128, 128, 1), np.uint8), "proprio": np.zeros(5, np.float32)}
+    batched = {k: v[None] for k, v in obs128.items()}
     export_policy(
-        bare, SMALL_NET, PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(0), obs128[None]), 2, obs128
+        bare, SMALL_NET, PolicyNetwork(SMALL_NET, 2).init(jax.random.PRNGKey(0), batched), 2, obs128
     )
     args = evaluate.tyro.cli(evaluate.EvalArgs, args=[bare])
     assert evaluate.resolve(args, bare, {}).env == evaluate.TRAIN_ENV
     export_policy(bare, SMALL_NET, params, 2, obs)  # a 64 x 64 policy: refused from the config alone
     with pytest.raises(
-        SystemExit, match=r"\{'obs': \(64, 64, 1\)\}, the env config gives \{'obs': \(128, 128, 1\)\}"
+        SystemExit,
+        match=r"\{'obs': \(64, 64, 1\)\}, the env config gives \{'pixels': \(128, 128, 1\), 'proprio': \(5,\)\}",
     ):
         evaluate.resolve(args, bare, {})
     src = resolve()

@@ -139,9 +139,9 @@ def _refused(capsys: pytest.CaptureFixture, argv: list[str]) -> tuple[int | str 
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--gamma", "nan"], "--gamma must be a finite number, got nan"),
-        (["--gamma", "2"], "--gamma must be a discount: in [0, 1], got 2.0"),
-        (["--actor-lr", "-1"], "--actor-lr must be a learning rate: >= 0, got -1.0"),
+        (["--gamma", "nan"], "DDPGConfig.gamma must be in [0, 1], got nan"),
+        (["--gamma", "2"], "DDPGConfig.gamma must be in [0, 1], got 2.0"),
+        (["--actor-lr", "-1"], "DDPGConfig.actor_lr must be >= 0.0, got -1.0"),
         (["--critic-network.hidden", "0"], "--critic-network.hidden must hold sizes >= 1"),
         (["ppo", "--learning-rate", "inf"], "--learning-rate must be a finite number, got inf"),
         (["--env.delta", "nan"], "NavConfig.delta must be > 0 (metres), got nan"),
@@ -369,6 +369,7 @@ def _nav(**kw: object) -> NavConfig:
             "sim": "tiny",
             "image_size": 64,
             "max_episode_steps": 4,
+            "proprio": False,
             **kw,
         }
     )

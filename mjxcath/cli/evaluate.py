@@ -188,20 +188,29 @@ def resolve(args: EvalArgs, source: str, overrides: dict[str, Any]) -> Source:
     except ValueError as exc:
         raise _fail(f"{source}: {exc}") from None
     wanted = et.obs_type_of(meta)
-    if env.obs_type != wanted:
+    if env.obs_type != wanted and not (meta.get("dict_obs") and env.obs_type == "both"):
         raise _fail(
             f"{policy} observes {wanted!r} but the env config gives obs_type {env.obs_type!r}"
             + (" (--env.obs-type overrides it)" if "obs_type" in overrides else "")
         )
     spec = {k: tuple(v["shape"]) for k, v in meta["obs_spec"].items()}
     have = checks.observation_shapes(env)
-    if spec != have:
+    if not _fits(spec, have, bool(meta.get("dict_obs"))):
         raise _fail(
             f"{policy} takes observations {spec}, the env config gives {have} (--env.image-size, "
             "--env.frame-stack, --env.proprio, --env.sim and --env.phantom set them)"
         )
     algo = args.algo or (record.algo if record is not None else None) or "policy"
     return Source(policy, meta, env, algo, run_dir)
+
+
+def _fits(spec: dict[str, tuple[int, ...]], have: dict[str, tuple[int, ...]], dict_obs: bool) -> bool:
+    """A policy's observation spec fits the env's: the same single array, or (a policy of a dict observation,
+    such as an actor reading the pixels and proprioception of an ``obs_type="both"`` env) each of its keys with
+    the same shape in the env's dict."""
+    if not dict_obs:
+        return spec == have
+    return all(have.get(k) == shape for k, shape in spec.items())
 
 
 def check_policy(src: Source, loaded: tuple[Any, Any, Any], mode: str) -> None:
@@ -234,7 +243,7 @@ def check_obs_shapes(src: Source, env: Any) -> None:
     spec = {k: tuple(v["shape"]) for k, v in src.meta["obs_spec"].items()}
     shape = env.observation_shape
     have = {k: tuple(s) for k, s in shape.items()} if isinstance(shape, dict) else {"obs": tuple(shape)}
-    if spec != have:
+    if not _fits(spec, have, bool(src.meta.get("dict_obs"))):
         raise _fail(f"{src.policy} takes observations {spec}, the env gives {have}")
 
 
