@@ -47,11 +47,14 @@ def run_constant(
     insertion_noise: float = 0.001,
     seed: int = 0,
     noise_std: float = 0.0,
+    initial_rotation: float = 0.0,
 ) -> dict:
     """Episodes of one constant action; returns the per-episode results and their summary.
 
     ``noise_std > 0``: each step's action is ``tanh(arctanh(action) + noise_std * N(0, 1))`` per component
-    (the tanh-squashed Gaussian of a PPO policy whose mode is ``action``), seeded."""
+    (the tanh-squashed Gaussian of a PPO policy whose mode is ``action``), seeded. ``initial_rotation > 0``:
+    each episode starts with the wire turned about its axis by a uniform angle in ``[-initial_rotation,
+    initial_rotation]``, as the env's reset (``NavConfig.initial_rotation``), seeded."""
     cath, phys = get_sim_preset(sim)
     phantom = get_phantom(phantom_name)
     sc = build_scene(cath, phantom, phys)
@@ -60,6 +63,7 @@ def run_constant(
     segs, radii, _ = lumen_segments(phantom)  # the env's head_outside_lumen test: depth > 0
     rng = np.random.default_rng(seed)  # reset offsets: the same stream with or without action noise
     noise_rng = np.random.default_rng([seed, 1])
+    rotation_rng = np.random.default_rng([seed, 2])
     d = mujoco.MjData(m)
     mount0 = d.mocap_pos[sc.mount_mocap].copy()
     loc = np.arctanh(np.clip(np.asarray(action, np.float64), -0.995, 0.995))
@@ -67,6 +71,8 @@ def run_constant(
     for _ in range(episodes):
         mujoco.mj_resetData(m, d)
         d.mocap_pos[sc.mount_mocap] = mount0 + ball_offset(rng, insertion_noise)
+        if initial_rotation > 0:
+            d.qpos[sc.rotator_qpos] = rotation_rng.uniform(-initial_rotation, initial_rotation)
         mujoco.mj_forward(m, d)
         best, steps, crossed, success, dist_sum = np.inf, max_steps, False, False, 0.0
         for t in range(max_steps):
@@ -97,6 +103,7 @@ def run_constant(
         "phantom": phantom_name,
         "action": list(action),
         "noise_std": noise_std,
+        "initial_rotation": initial_rotation,
         "sim": sim,
         "episodes": episodes,
         "max_steps": max_steps,
@@ -134,10 +141,19 @@ def main(argv: list[str] | None = None) -> int:
         default=0.0,
         help="pre-tanh Gaussian noise on every step's action (a PPO policy's exploration around the held action)",
     )
+    ap.add_argument(
+        "--initial-rotation",
+        type=float,
+        default=0.0,
+        help="half-range (rad) of the uniform random rotation of the wire at reset, as the env's "
+        "--env.initial-rotation (default 0: the paper's reset)",
+    )
     ap.add_argument("--out", default=None, help="write OUT.json and OUT.md")
     a = ap.parse_args(argv)
     if a.episodes < 1 or a.max_steps < 1:
         ap.error("--episodes and --max-steps must be >= 1")
+    if not a.initial_rotation >= 0:
+        ap.error(f"--initial-rotation must be >= 0 (rad), got {a.initial_rotation}")
     if a.noise_std < 0:
         ap.error(f"--noise-std must be >= 0, got {a.noise_std}")
     actions = ACTIONS
@@ -152,12 +168,26 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for ph in a.phantoms:
         for act in actions:
-            r = run_constant(ph, act, a.episodes, a.max_steps, a.sim, seed=a.seed, noise_std=a.noise_std)
+            r = run_constant(
+                ph,
+                act,
+                a.episodes,
+                a.max_steps,
+                a.sim,
+                seed=a.seed,
+                noise_std=a.noise_std,
+                initial_rotation=a.initial_rotation,
+            )
             results.append(r)
             print(json.dumps({k: v for k, v in r.items() if k != "per_episode"}), flush=True)
     lines = [
         f"{'Noisy' if a.noise_std > 0 else 'Constant'} actions, `{a.sim}`, {a.episodes} episodes each (1 mm insertion noise, seed {a.seed}), at most "
         f"{a.max_steps} control steps; MuJoCo C."
+        + (
+            f" The wire starts turned by a uniform angle in [-{a.initial_rotation:g}, {a.initial_rotation:g}] rad."
+            if a.initial_rotation > 0
+            else ""
+        )
         + (
             f" Every step's action: tanh(arctanh(action) + {a.noise_std} N(0, 1))." if a.noise_std > 0 else ""
         ),
