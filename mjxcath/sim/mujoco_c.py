@@ -125,8 +125,7 @@ class HostStepper:
         if substeps:
             d.ctrl[:] = ctrl[i]
             full = [d.warning[w].number for w in _CAPACITY_WARNINGS]
-            for _ in range(substeps):
-                mujoco.mj_step(m, d)
+            mujoco.mj_step(m, d, substeps)  # one call: the GIL is released for all substeps
             overflow = [d.warning[w].number for w in _CAPACITY_WARNINGS] != full
         else:
             mujoco.mj_forward(m, d)
