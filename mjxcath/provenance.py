@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import datetime
+import json
 import os
 import shlex
 import subprocess
@@ -72,3 +74,37 @@ def command_line(argv: list[str] | None = None) -> str:
     """The command that ran, as a shell line (``python script args...``)."""
     args = sys.argv if argv is None else argv
     return "python " + " ".join(shlex.quote(a) for a in args)
+
+
+PROVENANCE_FILE = "provenance.json"
+
+
+def record_start(run_dir: str, argv: list[str], step: int) -> str:
+    """Append this start of a training run (fresh or resumed at env step ``step``) to
+    ``<run_dir>/provenance.json``: UTC time, command line, commit, library versions, JAX device and GPUs. Returns
+    the path. Every start is kept, so a run resumed on another machine or commit says so."""
+    from mjxcath.fileio import atomic_open
+
+    path = os.path.join(run_dir, PROVENANCE_FILE)
+    starts: list[dict] = []
+    if os.path.exists(path):
+        try:
+            with open(path) as f:
+                starts = list(json.load(f).get("starts", []))
+        except (OSError, ValueError, AttributeError):
+            starts = []  # a damaged record is replaced, never a reason to stop a run
+    starts.append(
+        {
+            "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "from_step": int(step),
+            "command": "mjxcath-train " + " ".join(shlex.quote(a) for a in argv),
+            "commit": commit(),
+            "versions": versions(),
+            "device": jax_device(),
+            "gpus": gpus(),
+            "cpus": os.cpu_count(),
+        }
+    )
+    with atomic_open(path) as f:
+        json.dump({"starts": starts}, f, indent=1)
+    return path

@@ -108,6 +108,13 @@ def test_train_resume_extend_and_export(tmp_path: os.PathLike) -> None:
     assert latest_checkpoint(run) == 96 and read_run(run).loop["total_steps"] == 96
     with open(os.path.join(run, "progress.csv")) as f:
         assert [float(r["step"]) for r in csv.DictReader(f)] == [16.0, 32.0, 48.0, 64.0, 80.0, 96.0]
+    with open(os.path.join(run, "provenance.json")) as f:  # every start: where it began, with what, on what
+        starts = json.load(f)["starts"]
+    assert [s["from_step"] for s in starts] == [0, 64, 64]
+    assert "--total-steps 96" in starts[-1]["command"] and starts[0]["command"].startswith(
+        "mjxcath-train --probe"
+    )
+    assert all(s["commit"] and s["versions"]["jax"] == jax.__version__ and s["device"] for s in starts)
 
     assert export.main([run, "--out", os.path.join(runs, "p.npz"), "--check"]) == 0
     np.testing.assert_array_equal(

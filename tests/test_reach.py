@@ -105,6 +105,12 @@ def test_constant_action_baseline() -> None:
     )
     miss = cb.run_constant("arch1", (1.0, 0.0), episodes=1, max_steps=40, sim="nofluid_stiff")
     assert miss["success_rate"] == 0.0 and miss["steps_to_target"] is None and miss["closest_mm_median"] > 30
+    # the env's random initial rotation: the same push from a turned wire takes the tip elsewhere, seeded
+    turned = [
+        cb.run_constant("arch1", (1.0, 0.0), 1, 40, "nofluid_stiff", initial_rotation=np.pi)["per_episode"][0]
+        for _ in range(2)
+    ]
+    assert turned[0] == turned[1] and abs(turned[0]["final_mm"] - miss["per_episode"][0]["final_mm"]) > 0.5
 
 
 def test_noise_baseline_moves_the_wire_and_is_seeded() -> None:

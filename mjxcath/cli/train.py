@@ -34,6 +34,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from mjxcath import provenance
 from mjxcath.algos.checkpoint import config_from_dict, config_to_dict, latest_checkpoint
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg.config import DDPGConfig
@@ -306,6 +307,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         shutil.rmtree(run_dir)  # empty, or --overwrite
     write_run(run_dir, args.record())
     start = (latest_checkpoint(run_dir) or 0) if args.resume else 0
+    provenance.record_start(run_dir, argv, start)
     where = args.probe or json.dumps({k: getattr(args.env, k) for k in ("phantom", "target", "sim")})
     print(
         ("resuming " if args.resume else "")
