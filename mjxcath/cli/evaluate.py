@@ -40,8 +40,14 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
+from mjxcath.cli import process
+
+# MuJoCo picks its offscreen GL backend when it is first imported (below, through the env modules), so the
+# evaluation's default, OSMesa (software GL: any machine, GPU or not), is set here; a user's MUJOCO_GL wins
+process.set_gl("osmesa")
+
 from mjxcath.algos.checkpoint import config_from_dict
-from mjxcath.cli import checks, process
+from mjxcath.cli import checks
 from mjxcath.cli.runs import RunRecord, make_env, read_run
 from mjxcath.cli.train import TRAIN_ENV
 from mjxcath.envs import NavConfig
