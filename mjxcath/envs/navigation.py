@@ -90,8 +90,8 @@ class NavConfig:
     the last action): what the surgeon's hands know."""
     initial_rotation: float = float(np.pi)
     """Half-range (rad) of the uniform random rotation of the wire at reset: the plane the pre-curved tip
-    bends in (pi: any direction, under which no constant action reaches arch1's BCA). 0: the tip always starts in
-    the same plane (the paper's reset)."""
+    bends in (pi: any direction; a held full push with full rotation still reaches arch1's BCA in most episodes,
+    docs/RESULTS.md). 0: the tip always starts in the same plane (the paper's reset)."""
     train_episode_steps: int | None = 300
     """Episode cap of a training env (``CatheterNavigation(..., training=True)``); None: ``max_episode_steps``.
     Evaluation envs always use ``max_episode_steps``."""
