@@ -59,6 +59,7 @@ def test_parse_variant() -> None:
         bf.parse_variant("dense_tile+threads=2")
 
 
+@pytest.mark.slow
 def test_cpu_smoke_run(tmp_path) -> None:
     """The whole benchmark on the tiny wire: GPU-path rows checked against MuJoCo C, the rollout baseline, files."""
     args = bf.FactorArgs(

@@ -194,6 +194,7 @@ def test_ddpg_solves_pointmass() -> None:
     assert metrics["eval/success_rate"] >= 0.9, metrics
 
 
+@pytest.mark.slow
 def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
     """Same seed -> bit-identical training; different seed -> different. (Full ``train()`` runs in separate
     processes are compared in the SIGKILL test.)"""
@@ -212,6 +213,7 @@ def test_deterministic_for_a_seed_with_ou_nstep_shared_encoder() -> None:
     assert "encoder" not in a.actor_params["params"]  # shared: the actor owns no encoder
 
 
+@pytest.mark.slow
 def test_preact_penalty_shrinks_the_actor_outputs() -> None:
     """``actor_preact_penalty`` reaches the actor's update: from one seed, a strong penalty leaves the pre-tanh
     outputs smaller than plain DDPG does, and the training metrics report them."""
@@ -231,6 +233,7 @@ def test_preact_penalty_shrinks_the_actor_outputs() -> None:
             _tiny(actor_preact_penalty=bad)
 
 
+@pytest.mark.slow
 def test_compact_pixel_training() -> None:
     """DDPG iterations from images with render-state replay (CNN actor and critic, re-rendered batches)."""
     env = ImageProbeEnv(size=36, episode_length=8)
@@ -290,6 +293,7 @@ def _child(
     return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
+@pytest.mark.slow
 def test_sigkill_resume_matches_uninterrupted_run(tmp_path: os.PathLike) -> None:
     cfgs = cfg, run = _tiny(
         noise_type="ou", n_step=2, checkpoint_every=32

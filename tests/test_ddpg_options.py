@@ -46,6 +46,7 @@ def test_td3_target_by_hand():
     assert float(big.min()) >= 0.6 - 1e-6 and float(big.max()) <= 1.0
 
 
+@pytest.mark.slow
 def test_td3_options_solve_the_bandit():
     """Twin critics, target smoothing, a delayed actor, LayerNorm and a noise schedule together still reach the
     bandit's known optimum a*(c) = 0.5 c + (0.3, -0.2)."""
@@ -68,6 +69,7 @@ def test_td3_options_solve_the_bandit():
     assert metrics["eval/discounted_return"] == pytest.approx(metrics["eval/episode_reward"], rel=1e-5)
 
 
+@pytest.mark.slow
 def test_actor_updates_every_actor_delay_steps_and_noise_schedule():
     env = BanditEnv()
     cfg, run = ddpg_probe_configs(

@@ -14,7 +14,7 @@ from mjxcath.algos import acting
 B = 3
 
 
-@pytest.fixture(scope="module", params=["c", "jax"])
+@pytest.fixture(scope="module", params=["c", pytest.param("jax", marks=pytest.mark.slow)])
 def env(request):
     return tiny_env(request.param, max_episode_steps=4, num_envs=B, obs_type="state")
 

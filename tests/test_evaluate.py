@@ -448,6 +448,7 @@ def test_table3_prefers_the_run_eval_json(tmp_path):
         table3.read_run(d, sampled=True)  # no eval_sampled.json: not silently the deterministic evaluation
 
 
+@pytest.mark.slow
 def test_batched_policies_under_mujoco_warp_equal_separate_rollouts():
     """Several policies in one MuJoCo Warp batch (``repeats``): each copy equals the policy's own rollout.
 

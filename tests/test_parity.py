@@ -62,7 +62,14 @@ def run_mujoco(env: mjxcath.CatheterNavigation, steps: int) -> dict[str, np.ndar
     return {"head": np.array(head), "wall_force": np.array(force)}
 
 
-@pytest.mark.parametrize("impl, physics", [("c", "cathsim"), ("jax", "cathsim_nofluid"), ("warp", "cathsim")])
+@pytest.mark.parametrize(
+    "impl, physics",
+    [
+        ("c", "cathsim"),
+        pytest.param("jax", "cathsim_nofluid", marks=pytest.mark.slow),
+        pytest.param("warp", "cathsim", marks=pytest.mark.slow),  # warp on arch1: the next test
+    ],
+)
 def test_head_matches_mujoco_c(impl, physics):
     # the full test tube (16 staves a ring): MuJoCo C and MJX agree on which staves the wire touches
     env = mjxcath.make(

@@ -176,6 +176,7 @@ def test_ppo_solves_bandit_probe() -> None:
     assert_ppo_solves_bandit(PPO_BANDIT, PPO_BANDIT_LOOP)
 
 
+@pytest.mark.slow
 def test_deterministic_resume_and_progress(tmp_path: Any) -> None:
     """Same seed -> same params; a run stopped at a checkpoint and resumed ends with the uninterrupted run's
     params; progress_fn gets every iteration's train/* keys and eval/* keys at the eval steps."""
@@ -274,6 +275,7 @@ def _final_train_state(run_dir: str, env: Env, config: ppo.PPOConfig, num_envs: 
     return ppo.restore_train_state(run_dir, jax.jit(learner.init)(jax.random.PRNGKey(0)))
 
 
+@pytest.mark.slow
 def test_exported_numpy_policy_matches_jax_image_dict_obs(tmp_path: Any) -> None:
     """Through train() on {"pixels", "state"} observations (CNN encoder; state features after the pixels'):
     the returned params, policy.npz and the JAX policy with its normaliser agree within 1e-5."""

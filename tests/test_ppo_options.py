@@ -193,6 +193,7 @@ class ProprioImageProbe(ImageProbeEnv):
         return {"pixels": (self.size, self.size, 1), "proprio": (2,), "state": (5,)}
 
 
+@pytest.mark.slow
 def test_asymmetric_value_on_privileged_state_end_to_end(tmp_path: Any) -> None:
     """Policy on ("pixels", "proprio"), value on ("state",) through train(): each network has only its inputs'
     parameters, both float leaves are normalised, the exported policy needs no state and matches the JAX policy
@@ -287,6 +288,7 @@ def test_fold_normalizer_every_float_leaf_the_policy_reads(net: NetworkConfig) -
 # Augmentation and diagnostics
 
 
+@pytest.mark.slow
 def test_augment_shift_changes_the_update_not_the_rollout() -> None:
     env = ImageProbeEnv(size=12, obs_type="pixels", episode_length=5)
     base = dataclasses.replace(PPO_SMALL, policy_network=TINY_CNN, value_network=TINY_CNN)
@@ -340,6 +342,7 @@ BANDIT = dataclasses.replace(
 BANDIT_LOOP = dataclasses.replace(PPO_BANDIT_LOOP, log_every=64 * 8 * 10, eval_episodes=64)
 
 
+@pytest.mark.slow
 def test_ppo_with_the_options_solves_bandit_probe() -> None:
     metrics = assert_ppo_solves_bandit(BANDIT, BANDIT_LOOP)
     assert metrics["train/learning_rate"] < BANDIT.learning_rate / 2  # decayed
@@ -352,6 +355,7 @@ def test_ppo_with_the_options_solves_bandit_probe() -> None:
     )
 
 
+@pytest.mark.slow
 def test_resume_is_exact_with_the_options(tmp_path: Any) -> None:
     """A run stopped after a checkpoint and resumed ends with the uninterrupted run's training state
     (reward normaliser, linear schedule, augmentation, orthogonal init and an asymmetric critic included)."""

@@ -87,6 +87,7 @@ def test_events_to_nodes_merges_repeats() -> None:
     )
 
 
+@pytest.mark.slow
 def test_profile_tiny_cpu(tmp_path) -> None:
     """Tiny catheter in the tube, 4 envs on warp's CPU device: every stage timed, leaf rows sum to the stage total."""
     out_json, out_md = tmp_path / "profile.json", tmp_path / "PROFILE.md"

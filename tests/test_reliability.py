@@ -222,6 +222,7 @@ def test_a_diverging_run_stops_keeps_its_finite_checkpoint_and_exports_nothing(
     assert all(np.all(np.isfinite(v)) for v in _policy(os.path.join(runs, "p.npz")).values())
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_before_the_first_checkpoint_and_past_a_damaged_one(
     tmp_path: os.PathLike, capsys: pytest.CaptureFixture
 ) -> None:

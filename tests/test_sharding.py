@@ -120,6 +120,7 @@ def _run(script: str, out_dir: str, num_devices: int) -> None:
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
 
 
+@pytest.mark.slow
 def test_data_parallel_matches_single_device_and_checkpoints_reshard(tmp_path: object) -> None:
     out = str(tmp_path)
     _run(WRITE, out, 4)
