@@ -25,12 +25,10 @@ variant of the first pair that passed the check). ``--out DIR`` gets ``bench_fac
         --batch-sizes 2 --steps 2 --warmup-steps 2 --variants auto sparse   # CPU smoke run, ~25 s
 
 No measurement starts after ``--deadline-s`` (420 s from the start of the process; each is cut to the time left
-and to ``--config-budget-s``), so with its last measurement the run ends within ~8 minutes. On the GPU host (the
-wheels installed in /tmp/site), in one line, cut at 470 s whatever happens, the files in $OUT:
+and to ``--config-budget-s``), so with its last measurement the run ends within ~8 minutes. For a machine whose
+jobs are cut at a fixed limit, a hard stop around it keeps the files written so far:
 
-    export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 MJXCATH_COMMIT=<commit>; mkdir -p $OUT; \
-    timeout -k 10 470 python scripts/bench_factor.py --out $OUT 2>&1 | grep --line-buffered -v '^Module ' \
-    > $OUT/log; tail -n 30 $OUT/log; cat $OUT/BENCH_FACTOR.md
+    timeout -k 10 470 python scripts/bench_factor.py --out results/bench_factor_h100 2>&1 | tee bench_factor.log
 """
 
 from __future__ import annotations
