@@ -10,6 +10,8 @@ import subprocess
 import sys
 from importlib import metadata
 
+from mjxcath.fileio import atomic_open
+
 
 def commit() -> str:
     """``$MJXCATH_COMMIT`` when set (a source copy without ``.git`` on a GPU host), else the short commit of the
@@ -83,8 +85,6 @@ def record_start(run_dir: str, argv: list[str], step: int) -> str:
     """Append this start of a training run (fresh or resumed at env step ``step``) to
     ``<run_dir>/provenance.json``: UTC time, command line, commit, library versions, JAX device and GPUs. Returns
     the path. Every start is kept, so a run resumed on another machine or commit says so."""
-    from mjxcath.fileio import atomic_open
-
     path = os.path.join(run_dir, PROVENANCE_FILE)
     starts: list[dict] = []
     if os.path.exists(path):

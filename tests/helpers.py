@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -100,6 +101,16 @@ def build_render_test_scene(
             body.add_site(name="head", pos=[0, 0, 0], size=[radius, 0, 0])
         parent = body
     return spec.compile()
+
+
+def refused(capsys: Any, main: Callable[[list[str]], Any], argv: list[str]) -> tuple[int | str | None, str]:
+    """Run a CLI ``main(argv)`` that must exit: ``(exit code, "code stdout stderr")`` (pytest's ``capsys``)."""
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    out = capsys.readouterr()
+    return exc.value.code, f"{exc.value.code} {out.out} {out.err}"
 
 
 def corrupt_checkpoint(run_dir: str, step: int) -> None:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import corrupt_checkpoint, read_tensorboard_scalars
+from helpers import corrupt_checkpoint, read_tensorboard_scalars, refused
 
 from mjxcath.algos.checkpoint import latest_checkpoint
 from mjxcath.algos.logging import CSVLogger, make_progress_fn
@@ -126,10 +126,7 @@ def test_ddpg_replay_stores_the_action_the_env_applied() -> None:
 
 
 def _refused(capsys: pytest.CaptureFixture, argv: list[str]) -> tuple[int | str | None, str]:
-    with pytest.raises(SystemExit) as exc:
-        train.main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, f"{exc.value.code} {out.out} {out.err}"
+    return refused(capsys, train.main, argv)
 
 
 @pytest.mark.parametrize(
@@ -391,11 +388,9 @@ def test_bench_refuses_bad_options_naming_them(
 ) -> None:
     from mjxcath.cli import bench
 
-    with pytest.raises(SystemExit) as exc:
-        bench.main(argv)
-    out = capsys.readouterr()
-    assert exc.value.code not in (0, None)
-    assert message in " ".join(f"{exc.value.code} {out.out} {out.err}".replace("│", " ").split())
+    code, text = refused(capsys, bench.main, argv)
+    assert code not in (0, None)
+    assert message in " ".join(text.replace("│", " ").split())
 
 
 def test_a_progress_row_cut_short_by_a_kill_is_dropped(

@@ -13,6 +13,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from helpers import refused
 
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
@@ -49,10 +50,7 @@ def _tiny_policy(path: str, nav: NavConfig | None = None) -> str:
 
 
 def _eval_refused(capsys: pytest.CaptureFixture, argv: list[str]) -> tuple[int | str | None, str]:
-    with pytest.raises(SystemExit) as exc:
-        evaluate.main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, f"{exc.value.code} {out.out} {out.err}"
+    return refused(capsys, evaluate.main, argv)
 
 
 @pytest.mark.parametrize(
