@@ -3,9 +3,12 @@
 #   bash scripts/experiments.sh bench     # env throughput and the mass-matrix comparison beside mujoco.rollout
 #   bash scripts/experiments.sh train     # ALGOS x PHANTOMS x SEEDS runs with the current defaults, one after another
 #   bash scripts/experiments.sh eval      # every run: 100 evaluation episodes from the same resets, then Table III
+#   bash scripts/experiments.sh ladder    # rungs 3-4 of the learning ladder (arch2, pixels), three runs side by side
 # Settings (environment): RUNS (run folder, default runs), ALGOS (default "ddpg ppo"), PHANTOMS (default "arch1 arch2"),
 # SEEDS (default "0 1 2"), STEPS (env steps per run, default 600000), ENVS (default 1024), EXTRA (more
-# mjxcath-train flags), OUT (bench output folder, default results/bench_local).
+# mjxcath-train flags), OUT (bench output folder, default results/bench_local), LIMIT (ladder: each run's
+# wall-clock allowance in s, --time-limit-s; a stopped run goes on from its checkpoint when the ladder is run again),
+# SEED (ladder: default 0).
 set -euo pipefail
 RUNS=${RUNS:-runs}
 export PYTHONUNBUFFERED=1
@@ -44,8 +47,37 @@ eval)
   done
   python scripts/table3.py "$RUNS"/*_s* --out "$RUNS/table3"
   ;;
+ladder)
+  # docs/RESULTS.md "The learning ladder", rungs 3 and 4 on arch2 (random initial rotation): DDPG with the
+  # asymmetric critic (actor: pixels + proprioception, critic: state + proprioception), DDPG from pixels +
+  # proprioception, PPO from pixels + proprioception; the three processes share one GPU, each allocating as it
+  # goes. Then one batch of 100 evaluation episodes of 2,000 steps for all three, from the same resets (the
+  # asymmetric actor needs only the pixels env).
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  mkdir -p "$RUNS"
+  ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000
+    --warmup-steps 5000 --learning-starts 5000 --eval-every 50000)
+  rung() {
+    local name=$1 limit=()
+    shift
+    [ -n "${LIMIT:-}" ] && limit=(--time-limit-s "$LIMIT")
+    if [ -d "$RUNS/$name/checkpoints" ]; then
+      mjxcath-train --resume "$RUNS/$name" --no-progress-bar "${limit[@]}"
+    else
+      mjxcath-train "$@" --env.phantom arch2 --eval-episodes 20 --eval-max-steps 600 --seed "${SEED:-0}" \
+        --runs-dir "$RUNS" --name "$name" --no-progress-bar "${limit[@]}"
+    fi > "$RUNS/$name.log" 2>&1
+  }
+  rung ddpg_asym_arch2 "${ddpg[@]}" --env.obs-type both --critic-network.obs-keys state proprio \
+    --actor-network.obs-keys pixels proprio &
+  rung ddpg_pixels_arch2 "${ddpg[@]}" &
+  rung ppo_pixels_arch2 ppo --num-envs 1024 --total-steps 3000000 --eval-every 500000 &
+  wait
+  mjxcath-eval "$RUNS"/ddpg_asym_arch2 "$RUNS"/ddpg_pixels_arch2 "$RUNS"/ppo_pixels_arch2 --env.obs-type pixels \
+    --episodes 100 --out "$RUNS/ladder"
+  ;;
 *)
-  sed -n 2,8p "$0"
+  sed -n 2,10p "$0"
   exit 2
   ;;
 esac

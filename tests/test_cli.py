@@ -69,7 +69,7 @@ BANDIT = [
 ]  # fmt: skip
 
 
-def test_train_resume_extend_and_export(tmp_path: os.PathLike) -> None:
+def test_train_resume_extend_and_export(tmp_path: os.PathLike, capsys: pytest.CaptureFixture) -> None:
     runs = str(tmp_path)
     assert train.main([*BANDIT, "--runs-dir", runs, "--name", "b"]) == 0
     run = os.path.join(runs, "b")
@@ -103,15 +103,24 @@ def test_train_resume_extend_and_export(tmp_path: os.PathLike) -> None:
         train.main(["--resume", run, "--total-steps", "32"])
     assert train.main(["--resume", run, "--no-progress-bar"]) == 0  # already complete: nothing to do
     assert read_run(run).loop["total_steps"] == 64
-    # a larger --total-steps extends it from its last checkpoint
-    assert train.main(["--resume", run, "--total-steps", "96", "--no-progress-bar"]) == 0
+    # a larger --total-steps extends it from its last checkpoint; past a time allowance it stops at the next
+    # boundary with a policy and a checkpoint, and says how to go on
+    assert (
+        train.main(["--resume", run, "--total-steps", "96", "--time-limit-s", "1e-9", "--no-progress-bar"])
+        == 0
+    )
+    assert (
+        latest_checkpoint(run) == 80
+        and "stopped at the time limit (1e-09 s) after 80 of 96" in capsys.readouterr().out
+    )
+    assert train.main(["--resume", run, "--time-limit-s", "0", "--no-progress-bar"]) == 0
     assert latest_checkpoint(run) == 96 and read_run(run).loop["total_steps"] == 96
     with open(os.path.join(run, "progress.csv")) as f:
         assert [float(r["step"]) for r in csv.DictReader(f)] == [16.0, 32.0, 48.0, 64.0, 80.0, 96.0]
     with open(os.path.join(run, "provenance.json")) as f:  # every start: where it began, with what, on what
         starts = json.load(f)["starts"]
-    assert [s["from_step"] for s in starts] == [0, 64, 64]
-    assert "--total-steps 96" in starts[-1]["command"] and starts[0]["command"].startswith(
+    assert [s["from_step"] for s in starts] == [0, 64, 64, 80]
+    assert "--total-steps 96" in starts[-2]["command"] and starts[0]["command"].startswith(
         "mjxcath-train --probe"
     )
     assert all(s["commit"] and s["versions"]["jax"] == jax.__version__ and s["device"] for s in starts)

@@ -181,6 +181,22 @@ def test_loop_resume_takes_the_same_chunks_and_extends(tmp_path: Any) -> None:
     assert load_loop_config(run_dir).total_steps == 160
 
 
+def test_a_run_past_its_time_limit_stops_at_a_boundary_usable_and_resumable(tmp_path: Any) -> None:
+    """A 1e-9 s allowance: the first chunk end (16) becomes the last one (evaluated, exported, checkpointed);
+    resuming without an allowance ends bit-identical to the uninterrupted run."""
+    _, straight = _train(str(tmp_path / "straight"))
+    run_dir = str(tmp_path / "run")
+    learner = _Counter(BanditEnv(), RUN.num_envs, example_obs=np.zeros(2, np.float32))
+    calls: list[tuple[int, dict[str, float]]] = []
+    limited = dataclasses.replace(RUN, time_limit_s=1e-9)
+    _, metrics = loop.train(learner, limited, run_dir=run_dir, progress_fn=lambda s, m: calls.append((s, m)))
+    assert [s for s, _ in calls] == [16] and "eval/episode_reward" in calls[0][1]
+    assert metrics["loop/time_limited"] == 1.0 and metrics["loop/env_steps"] == 16.0
+    assert _checkpoints(run_dir) == [16] and os.path.exists(os.path.join(run_dir, "policy.npz"))
+    more, again = _train(run_dir, resume=True)
+    assert [s for s, _ in more] == [32, 48, 64, 80, 96] and _bias(again) == _bias(straight)
+
+
 # ---- display ----
 
 

@@ -47,6 +47,11 @@ class LoopConfig:
     """Env steps between checkpoints of the full training state (0 = only at the end); needs a run_dir."""
     checkpoints_to_keep: int = 3
     """Newest checkpoints kept on disk."""
+    time_limit_s: float = 0.0
+    """Wall-clock allowance (s) of this start of the run, compilation included (0 = none): past it, the run
+    stops at the next chunk end as if training were over there (evaluates, writes ``policy.npz`` and a
+    checkpoint), so a job with a time allowance ends with a usable policy; ``--resume`` goes on to
+    ``total_steps`` (with a new allowance if one is given)."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -58,5 +63,6 @@ class LoopConfig:
         check_at_least(owner, "eval_episodes", self.eval_episodes, 0, "0 = no evaluation")
         check_at_least(owner, "eval_max_steps", self.eval_max_steps, 1)
         check_at_least(owner, "checkpoints_to_keep", self.checkpoints_to_keep, 1)
+        check_at_least(owner, "time_limit_s", self.time_limit_s, 0.0, "0 = none")
         if self.num_devices > 0:
             sharding.check_divisible(self.num_envs, self.num_devices)

@@ -12,7 +12,9 @@ steps pass a multiple of ``log_every``, ``eval_every`` or ``checkpoint_every`` (
 chunk ends at the next boundary, so a run resumed from a checkpoint (always at a boundary) takes the same
 chunks as an uninterrupted one and ends with bit-identical state. Each chunk end reports its ``train/*``
 metrics (plus ``eval/*`` at eval boundaries) through ``progress_fn(env_steps, metrics)``. The last iteration
-is every kind of boundary: it reports, evaluates, writes ``policy.npz`` and then the final checkpoint.
+is every kind of boundary: it reports, evaluates, writes ``policy.npz`` and then the final checkpoint. A run
+past its ``time_limit_s`` treats the chunk end it has reached as that last iteration and stops there (still a
+plan boundary, so resuming it stays exact).
 
 Every chunk end is checked for non-finite losses and learner state (``mjxcath.algos.guard``) before anything
 else happens there: a run that diverges reports that chunk (so the log shows it) and stops with
@@ -27,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import time
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Protocol
 
@@ -242,11 +245,13 @@ def train(
         state as an uninterrupted one. A finished run resumed with a larger ``total_steps`` goes on.
     Returns:
       ``(policy_params, metrics)``: host params of ``PolicyNetwork(learner.policy_network,
-      learner.policy_output_size)`` and the last value of every metric reported.
+      learner.policy_output_size)`` and the last value of every metric reported, with ``loop/env_steps`` (the
+      env steps trained) and ``loop/time_limited`` (1.0 if the run stopped at ``loop.time_limit_s``).
     Raises:
       guard.NonFiniteError: a loss or the learner's state stopped being finite (nothing saved from it).
       checkpoint.CheckpointError: ``resume`` and none of the run's checkpoints can be read.
     """
+    started = time.monotonic()
     s = learner.steps_per_iteration
     ts = jax.jit(learner.init)(jax.random.PRNGKey(loop.seed))
     num_devices = sharding.resolve_num_devices(loop.num_devices)
@@ -284,7 +289,7 @@ def train(
     if begin is not None:
         begin(start * s)  # the env steps the run goes on from (0: from scratch)
     state_check = guard.make_state_check(learner.data_parallel_axes)
-    metrics: dict[str, float] = {}
+    metrics: dict[str, float] = {"loop/env_steps": float(start * s), "loop/time_limited": 0.0}
     try:
         for end in chunk_plan(loop, s, start):
             ts, m = chunk_fn(ts, jnp.int32(end.iteration - it))
@@ -297,6 +302,11 @@ def train(
                 raise guard.NonFiniteError(
                     end.env_steps, bad, ckpt.latest_step() if ckpt is not None else None, run_dir
                 )
+            out_of_time = loop.time_limit_s > 0 and time.monotonic() - started >= loop.time_limit_s
+            if out_of_time and not end.final:  # this chunk end becomes the run's last one
+                end = dataclasses.replace(end, evaluate=True, checkpoint=True, final=True)
+                metrics["loop/time_limited"] = 1.0
+            metrics["loop/env_steps"] = float(end.env_steps)
             if evaluator is not None and end.evaluate:
                 params = learner.policy_params(ts)
                 key = jax.random.fold_in(eval_key, end.env_steps)
@@ -308,6 +318,8 @@ def train(
                 if end.final:  # the policy first: the final checkpoint (a replay buffer) can take a while
                     export_learner_policy(os.path.join(run_dir, POLICY_FILE), learner, ts)
                 ckpt.save(end.env_steps, ts)
+            if end.final:
+                break
         if ckpt is not None and start >= num_iterations(loop.total_steps, s):
             export_learner_policy(os.path.join(run_dir, POLICY_FILE), learner, ts)  # a finished run resumed
     finally:

@@ -14,7 +14,8 @@ fields at the top level: ``--gamma 0.98 --actor-network.hidden 512 512``), the e
 A run lives in ``runs/<name>/`` (``mjxcath.cli.runs``): ``config.json`` (the whole tree), checkpoints,
 ``policy.npz``, ``progress.csv``, ``tb/``. ``--resume RUN_DIR`` continues a run from its newest checkpoint with
 its recorded config, ending with the same parameters as an uninterrupted run; it takes a larger
-``--total-steps`` to extend the run and refuses any other setting. A newest checkpoint that cannot be read is
+``--total-steps`` to extend the run and ``--time-limit-s`` (a wall-clock allowance for this start: past it the run
+stops at the next log boundary with a policy and a checkpoint) and refuses any other setting. A newest checkpoint that cannot be read is
 skipped (and moved to ``checkpoints.corrupt/``) for the one before, with a message. Every option is checked before
 anything is written (``check``); a run whose losses or parameters stop being finite stops with exit code 1 and
 saves nothing from that state (``mjxcath.algos.guard``). docs/RELIABILITY.md lists every case. Without an accelerator, a run given neither
@@ -53,7 +54,9 @@ AlgoConfig = Annotated[
 #: The env a run trains on by default: the paper's task (arch1, BCA), from pixels, with the training defaults.
 TRAIN_ENV = NavConfig()
 #: Flags ``--resume`` takes besides the run directory.
-RESUME_FLAGS = ("--resume", "--total-steps", "--progress-bar", "--no-progress-bar")
+RESUME_FLAGS = ("--resume", "--total-steps", "--time-limit-s", "--progress-bar", "--no-progress-bar")
+#: ``RESUME_FLAGS`` that take a value.
+_VALUED = ("--resume", "--total-steps", "--time-limit-s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,7 +134,7 @@ def _resume_extras(argv: Sequence[str]) -> list[str]:
     while i < len(argv):
         tok = argv[i]
         name = _flag(tok)
-        if name in ("--resume", "--total-steps"):
+        if name in _VALUED:
             i += 1 if "=" in tok else 2  # and its value
             continue
         if (tok.startswith("-") and tok[1:2].isalpha() or tok.startswith("--")) and name not in RESUME_FLAGS:
@@ -143,12 +146,14 @@ def _resume_extras(argv: Sequence[str]) -> list[str]:
 
 
 def resumed(args: TrainArgs, argv: Sequence[str]) -> TrainArgs:
-    """The recorded ``TrainArgs`` of the run in ``args.resume``; a larger ``--total-steps`` extends it."""
+    """The recorded ``TrainArgs`` of the run in ``args.resume``; a larger ``--total-steps`` extends it, and
+    ``--time-limit-s`` gives this start its own allowance (else the recorded one holds)."""
     extras = _resume_extras(argv)
     if extras:
         raise SystemExit(
             f"mjxcath-train: --resume continues {args.resume} with the config it recorded; it takes only "
-            f"--total-steps (to extend the run) and --progress-bar/--no-progress-bar, not {', '.join(extras)}"
+            f"--total-steps (to extend the run), --time-limit-s and --progress-bar/--no-progress-bar, not "
+            f"{', '.join(extras)}"
         )
     run_dir = args.run_dir
     try:
@@ -173,6 +178,10 @@ def resumed(args: TrainArgs, argv: Sequence[str]) -> TrainArgs:
             )
         saved = dataclasses.replace(
             saved, loop=dataclasses.replace(saved.loop, total_steps=args.loop.total_steps)
+        )
+    if "--time-limit-s" in given_flags(argv):
+        saved = dataclasses.replace(
+            saved, loop=dataclasses.replace(saved.loop, time_limit_s=args.loop.time_limit_s)
         )
     return saved
 
@@ -333,5 +342,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         progress.close()
     shown = {k: round(metrics[k], 4) for k in SUMMARY if k in metrics}
+    if metrics.get("loop/time_limited"):
+        print(
+            f"stopped at the time limit ({args.loop.time_limit_s:g} s) after {int(metrics['loop/env_steps'])} of "
+            f"{args.loop.total_steps} env steps; policy.npz holds that policy, `mjxcath-train --resume {run_dir}` "
+            "goes on"
+        )
     print(f"done: {run_dir} (every metric: {run_dir}/progress.csv)\n{json.dumps(shown, indent=1)}")
     return 0
