@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -106,7 +108,7 @@ def test_load_synthetic_cathsim_folder(tmp_path) -> None:
     ph = load_cathsim_phantom(tmp_path, "phantomx")
     (walls,) = ph.walls
     assert walls.type == "mesh" and len(walls) == len(info["boxes"]) == len(ph.meshes)
-    assert ph.requires_impl == ("warp",)
+    assert ph.requires_impl == ("warp", "c")
     np.testing.assert_allclose(ph.insertion_pos, [0.0, 0.0185, 0.0])
     np.testing.assert_allclose(ph.insertion_dir, [0.0, 1.0, 0.0])
     assert list(ph.targets) == ["bca", "lcca"]
@@ -156,3 +158,33 @@ def test_missing_files_give_clear_errors(tmp_path) -> None:
     (tmp_path / "meshes" / "phantomx" / "hull_3.stl").unlink()
     with pytest.raises(FileNotFoundError, match="hull_3"):
         load_cathsim_phantom(tmp_path, "phantomx")
+
+
+def test_a_missing_visual_mesh_falls_back_to_the_hulls(tmp_path) -> None:
+    """CathSim folders often come without ``visual.stl``: the lumen surface is then the hulls' triangles."""
+    info = _write_folder(tmp_path)
+    (tmp_path / "meshes" / "phantomx" / "visual.stl").unlink()
+    ph = load_cathsim_phantom(tmp_path, "phantomx")
+    assert len(ph.visual_faces) == len(info["boxes"]) * len(_BOX_FACES)
+    corners = np.concatenate(info["boxes"]) + info["body_pos"]
+    np.testing.assert_allclose(ph.visual_vertices.min(axis=0), corners.min(axis=0), atol=1e-6)
+    np.testing.assert_allclose(ph.visual_vertices.max(axis=0), corners.max(axis=0), atol=1e-6)
+
+
+def test_a_phantom_file_path_works_wherever_a_phantom_name_does(tmp_path) -> None:
+    """``--env.phantom PATH/phantomN.xml``: the option check takes it, the env builds on MuJoCo C and steps; a
+    path that is not there is refused by name."""
+    from mjxcath.cli import checks
+    from mjxcath.envs import NavConfig
+
+    _write_folder(tmp_path)
+    xml = str(tmp_path / "phantomx.xml")
+    checks.check_env(NavConfig(phantom=xml, target="lcca", sim="tiny"))
+    env = mjxcath.make("navigate", phantom=xml, sim="tiny", impl="c", obs_type="state", shaping=0.0)
+    assert env.target_name == "bca" and env.impl == "c"
+    state = env.step(env.reset(jax.random.PRNGKey(0)), jnp.array([1.0, 0.0]))
+    assert np.isfinite(float(state.reward)) and np.all(np.isfinite(np.asarray(state.obs)))
+    with pytest.raises(ValueError, match=r"--env.phantom '.*nothere.xml': no such CathSim phantom file"):
+        checks.check_env(NavConfig(phantom=str(tmp_path / "nothere.xml")))
+    with pytest.raises(ValueError, match="or a CathSim phantom file PATH/phantomN.xml"):
+        checks.check_env(NavConfig(phantom="nowhere"))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Any
 
 #: Length of the proprioception vector (``CatheterNavigation.PROPRIO_SIZE``).
@@ -27,11 +28,16 @@ def flag(prefix: str, name: str) -> str:
 def check_env(nav: Any, prefix: str = "env.") -> None:
     """The phantom, the target and the sim preset of ``nav`` (a ``NavConfig``) exist."""
     from mjxcath.sim.phantoms import get_phantom, list_phantoms
+    from mjxcath.sim.phantoms.registry import is_phantom_file
     from mjxcath.sim.presets import SIM_PRESETS
 
-    if nav.phantom not in list_phantoms():
+    if is_phantom_file(nav.phantom):
+        if not os.path.isfile(os.path.expanduser(nav.phantom)):
+            raise ValueError(f"{flag(prefix, 'phantom')} {nav.phantom!r}: no such CathSim phantom file")
+    elif nav.phantom not in list_phantoms():
         raise ValueError(
-            f"{flag(prefix, 'phantom')} {nav.phantom!r} is not a phantom; choose one of {list_phantoms()}"
+            f"{flag(prefix, 'phantom')} {nav.phantom!r} is not a phantom; choose one of {list_phantoms()} or a "
+            "CathSim phantom file PATH/phantomN.xml"
         )
     if nav.sim not in SIM_PRESETS:
         raise ValueError(

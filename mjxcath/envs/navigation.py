@@ -49,7 +49,8 @@ class NavConfig:
     """Configuration of the navigation task (saved with every run). The defaults are the training defaults."""
 
     phantom: str = "arch1"
-    """Registered phantom name (``mjxcath.sim.phantoms.list_phantoms()``)."""
+    """Registered phantom name (``mjxcath.sim.phantoms.list_phantoms()``), or a CathSim phantom file
+    ``PATH/phantomN.xml`` (its ``meshes/`` folder beside it)."""
     target: str | None = None
     """Target site name; None: the phantom's first target (``bca`` for the arches)."""
     sim: str = TRAINING_DEFAULT

@@ -67,8 +67,8 @@ class Phantom:
       lumen: optional segment name -> (P, 4) rows of (x, y, z, lumen radius) covering the WHOLE lumen (every
         vessel segment of the tree, e.g. the ascending aorta too); the env's outside-lumen check uses it, falling
         back to ``centerlines``.
-      requires_impl: MJX implementations that can simulate these walls (None: all). Imported mesh hulls need
-        ``("warp",)`` because ``impl="jax"`` lacks mesh-capsule margins and compiles one group per mesh.
+      requires_impl: physics backends that can simulate these walls (None: all). Imported mesh hulls need
+        ``("warp", "c")`` because ``impl="jax"`` lacks mesh-capsule margins and compiles one group per mesh.
       camera_pos: position of the top camera (looking down -z); None: above the centre of the visual mesh, high
         enough for the whole mesh to fit the field of view.
       camera_fovy: vertical field of view of the top camera (degrees).

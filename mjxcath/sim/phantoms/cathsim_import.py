@@ -8,9 +8,9 @@ hulls
 are binary STL files ``meshes/<name>/hull_<i>.stl`` and the lumen surface is ``meshes/<name>/visual.stl``.
 
 The hulls become one ``WallGeoms`` block of type ``mesh`` (vertices centred on their mean, geom ``pos`` = that
-mean, so MuJoCo's re-centring of mesh assets puts them back in place), which only MJX ``impl="warp"`` can
-simulate
-with CathSim's 4 mm wall margin: the phantom says so in ``requires_impl``.
+mean, so MuJoCo's re-centring of mesh assets puts them back in place), which MuJoCo Warp (``impl="warp"``) and
+MuJoCo C (``impl="c"``) simulate with CathSim's 4 mm wall margin and MJX's ``impl="jax"`` cannot: the phantom says
+so in ``requires_impl``. ``get_phantom("PATH/phantomN.xml")`` (and ``--env.phantom PATH/phantomN.xml``) loads one.
 """
 
 from __future__ import annotations
@@ -118,7 +118,10 @@ def load_cathsim_phantom(
     Returns:
       A phantom with one ``mesh`` wall block (one geom per hull), the visual mesh (``visual.stl``; the hulls'
       triangles if it is absent), every site as a target (``bca``, ``lcca``, ... in file order) and
-      ``requires_impl=("warp",)``.
+      ``requires_impl=("warp", "c")`` (MuJoCo Warp or MuJoCo C: MJX's ``impl="jax"`` rejects the mesh margin).
+    Raises:
+      FileNotFoundError: no ``<name>.xml``, or a collision hull's mesh file is missing (a missing visual mesh
+        falls back as above).
     """
     folder = os.fspath(folder)
     xml_path = os.path.join(folder, f"{name}.xml")
@@ -127,7 +130,8 @@ def load_cathsim_phantom(
     root = ET.parse(xml_path).getroot()
     compiler = root.find("compiler")
     meshdir = compiler.get("meshdir", "meshes") if compiler is not None else "meshes"
-    assets: dict[str, tuple[str, np.ndarray]] = {}
+    assets: dict[str, tuple[str | None, np.ndarray]] = {}
+    missing: dict[str, list[str]] = {}  # mesh -> the files tried; an error only if a collision geom needs it
     for mesh in root.iter("mesh"):
         file = mesh.get("file")
         if file is None:
@@ -140,7 +144,7 @@ def load_cathsim_phantom(
         ]
         path = next((c for c in cands if os.path.isfile(c)), None)
         if path is None:
-            raise FileNotFoundError(f"mesh {mname!r}: none of {cands} exists")
+            missing[mname] = cands
         assets[mname] = (path, _vec(mesh, "scale", (1.0, 1.0, 1.0)))
 
     meshes: dict[str, np.ndarray] = {}
@@ -163,9 +167,14 @@ def load_cathsim_phantom(
                 raise ValueError(f"geom references unknown mesh {mname!r}")
             gp, gr = _frame(geom)
             path, scale = assets[mname]
+            is_visual = geom.get("contype") == "0" and geom.get("conaffinity") == "0"
+            if path is None:
+                if is_visual:  # a visual mesh only: the fall-backs below stand in for it
+                    continue
+                raise FileNotFoundError(f"mesh {mname!r}: none of {missing[mname]} exists")
             v, f = read_stl(path)
             world = (pos + rot @ gp) + (v * scale) @ (rot @ gr).T
-            if geom.get("contype") == "0" and geom.get("conaffinity") == "0":
+            if is_visual:
                 visual = (world, f)
                 continue
             centre = world.mean(axis=0)
@@ -212,6 +221,6 @@ def load_cathsim_phantom(
         insertion_dir=d / np.linalg.norm(d),
         targets=targets,
         meshes=meshes,
-        requires_impl=("warp",),
+        requires_impl=("warp", "c"),
         camera_pos=None if camera_pos is None else np.asarray(camera_pos, float),
     )
