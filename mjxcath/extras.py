@@ -6,8 +6,10 @@ when one is missing.
 | ``media`` | imageio, matplotlib | ``mjxcath-eval --media`` (filmstrips, GIFs), ``mjxcath.eval.media``, ``scripts/plot_training.py``, ``scripts/show_phantom.py``, ``scripts/scripted_bca.py`` |
 | ``render-compare`` | opencv-python-headless, imageio | ``scripts/render_compare.py`` |
 | ``tensorboard`` | tensorboard | viewing a run's ``tb/`` folder (``tensorboard --logdir runs``); nothing imports it |
+| ``gymnasium`` | gymnasium | ``mjxcath.adapters.gymnasium`` |
+| ``playground`` | playground (MuJoCo Playground) | ``mjxcath.adapters.playground`` |
 | ``warp`` | mujoco-warp | the standalone MuJoCo Warp package (MJX vendors its own copy) |
-| ``test`` | pytest, pytest-xdist, ruff, packaging and the ``media`` extra | the test suite |
+| ``test`` | pytest, pytest-xdist, ruff, packaging, skrl and the ``media``, ``gymnasium``, ``playground`` extras | the test suite |
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ OPTIONAL: dict[str, tuple[str, str]] = {
     "imageio": ("imageio", "media"),
     "matplotlib": ("matplotlib", "media"),
     "cv2": ("opencv-python-headless", "render-compare"),
+    "gymnasium": ("gymnasium", "gymnasium"),
+    "mujoco_playground": ("playground", "playground"),
 }
 
 

@@ -17,7 +17,13 @@ from packaging.version import Version
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Import name -> distribution, where they differ.
-DIST = {"cv2": "opencv-python-headless", "orbax": "orbax-checkpoint", "warp": "warp-lang", "yaml": "pyyaml"}
+DIST = {
+    "cv2": "opencv-python-headless",
+    "orbax": "orbax-checkpoint",
+    "warp": "warp-lang",
+    "yaml": "pyyaml",
+    "mujoco_playground": "playground",
+}
 #: Local modules imported by tests (scripts/ is put on sys.path by the tests that need it).
 LOCAL = {"mjxcath", "helpers", "tests"} | {
     os.path.splitext(os.path.basename(p))[0] for p in glob.glob(os.path.join(ROOT, "scripts", "*.py"))

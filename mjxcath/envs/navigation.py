@@ -156,11 +156,16 @@ class CatheterNavigation(Env):
         phantom: Phantom | None = None,
         physics: PhysicsConfig | None = None,
         training: bool = False,
+        auto_reset: bool = True,
     ) -> None:
         """Build the scene and the physics backend; ``catheter``/``phantom``/``physics`` override the presets.
-        ``training``: a training env (episode cap ``train_episode_steps``, staggered starts if configured)."""
+        ``training``: a training env (episode cap ``train_episode_steps``, staggered starts if configured).
+        ``auto_reset=False``: ``step`` never resets and applies no episode cap (``done`` = the target reached or
+        a diverged simulation): for wrappers that count episodes and reset themselves (MuJoCo Playground's,
+        ``mjxcath.adapters.playground``)."""
         self.config = config
         self.training = training
+        self.auto_reset = auto_reset
         self.episode_steps = (
             config.train_episode_steps
             if training and config.train_episode_steps
@@ -306,7 +311,8 @@ class CatheterNavigation(Env):
         steps = state.info["steps"] + 1
         diverge_ends = diverged if self.config.divergence == "terminate" else jnp.zeros((), bool)
         terminated = success | diverge_ends
-        truncated = ((steps >= self.episode_steps) | diverged) & ~terminated
+        timed_out = (steps >= self.episode_steps) if self.auto_reset else jnp.zeros((), bool)
+        truncated = (timed_out | diverged) & ~terminated
         done = terminated | truncated
 
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
@@ -320,6 +326,20 @@ class CatheterNavigation(Env):
         # a diverged state must not leak into observations: keep the last finite ones
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
 
+        if not self.auto_reset:
+            info = {
+                **state.info,
+                "steps": steps,
+                "truncation": f32(truncated),
+                "terminated": f32(terminated),
+                "final_obs": obs,
+                "final_head": head,
+                "head": head,
+            }
+            if render_state is not None:
+                render_state = jnp.where(diverged, state.info["render_state"], render_state)
+                info["render_state"] = info["final_render_state"] = render_state
+            return State(data=d, obs=obs, reward=reward, done=f32(done), metrics=metrics, info=info)
         rng, k_reset = jax.random.split(state.info["rng"])
         reset_data, reset_ro = self._autoreset_candidate(k_reset)
         reset_obs, reset_render_state = self._observe(reset_ro, None, jnp.zeros_like(action))

@@ -52,6 +52,8 @@ class Scene:
     slider_qpos: int
     rotator_qpos: int
     camera: int
+    spec: mujoco.MjSpec | None = dataclasses.field(default=None, repr=False, compare=False)
+    """The spec the model was compiled from (``spec.to_xml()`` gives the scene's MJCF)."""
 
 
 def default_camera_pos(phantom: Phantom) -> np.ndarray:
@@ -180,4 +182,5 @@ def build_scene(catheter: CatheterConfig, phantom: Phantom, physics: PhysicsConf
         slider_qpos=int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "slider")]),
         rotator_qpos=int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "rotator")]),
         camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top_camera"),
+        spec=spec,
     )
