@@ -8,7 +8,7 @@
 # SEEDS (default "0 1 2"), STEPS (env steps per run, default 600000), ENVS (default 1024), EXTRA (more
 # mjxcath-train flags), OUT (bench output folder, default results/bench_local), LIMIT (ladder: each run's
 # wall-clock allowance in s, --time-limit-s; a stopped run goes on from its checkpoint when the ladder is run again),
-# SEED (ladder: default 0).
+# SEED (ladder: default 0), RUNGS (ladder: which of ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2, default all).
 set -euo pipefail
 RUNS=${RUNS:-runs}
 export PYTHONUNBUFFERED=1
@@ -68,13 +68,22 @@ ladder)
         --runs-dir "$RUNS" --name "$name" --no-progress-bar "${limit[@]}"
     fi > "$RUNS/$name.log" 2>&1
   }
-  rung ddpg_asym_arch2 "${ddpg[@]}" --env.obs-type both --critic-network.obs-keys state proprio \
-    --actor-network.obs-keys pixels proprio &
-  rung ddpg_pixels_arch2 "${ddpg[@]}" &
-  rung ppo_pixels_arch2 ppo --num-envs 1024 --total-steps 3000000 --eval-every 500000 &
+  rungs=${RUNGS:-ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2}
+  for r in $rungs; do
+    case $r in
+    ddpg_asym_arch2)
+      rung "$r" "${ddpg[@]}" --env.obs-type both --critic-network.obs-keys state proprio \
+        --actor-network.obs-keys pixels proprio &
+      ;;
+    ddpg_pixels_arch2) rung "$r" "${ddpg[@]}" & ;;
+    ppo_pixels_arch2) rung "$r" ppo --num-envs 1024 --total-steps 3000000 --eval-every 500000 & ;;
+    *) echo "unknown rung $r" >&2 && exit 2 ;;
+    esac
+  done
   wait
-  mjxcath-eval "$RUNS"/ddpg_asym_arch2 "$RUNS"/ddpg_pixels_arch2 "$RUNS"/ppo_pixels_arch2 --env.obs-type pixels \
-    --episodes 100 --out "$RUNS/ladder"
+  srcs=()
+  for r in $rungs; do srcs+=("$RUNS/$r"); done
+  mjxcath-eval "${srcs[@]}" --env.obs-type pixels --episodes 100 --out "$RUNS/ladder"
   ;;
 *)
   sed -n 2,10p "$0"
