@@ -1,0 +1,32 @@
+"""skrl's JAX PPO trains on ``CathNavVectorEnv`` through skrl's gymnasium wrapper (``scripts/skrl_ppo.py``)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("gymnasium")
+pytest.importorskip("skrl")
+pytest.importorskip("flax")
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "skrl_ppo.py"
+
+
+def _load_script():
+    spec = importlib.util.spec_from_file_location("skrl_ppo", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_skrl_ppo_trains_on_the_vector_env() -> None:
+    main = _load_script().main
+    # the tiny wire on MuJoCo C, 5-step episodes: 24 steps of 4 envs, a PPO update every 8 steps
+    argv = ["--sim", "tiny", "--impl", "c", "--max-episode-steps", "5", "--num-envs", "4"]
+    out = main([*argv, "--timesteps", "24", "--rollouts", "8", "--seed", "1"])
+    assert out["timesteps"] == 24 and out["updates"] == 3
+    assert math.isfinite(out["first_rewards_mean"]) and math.isfinite(out["last_rewards_mean"])
+    assert out["params_changed"]
