@@ -155,7 +155,7 @@ def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) 
     """Without --num-envs / --total-steps a CPU run is a short learning run from the state on MuJoCo C (a notice
     says so); the GPU defaults stay."""
     args = train.TrainArgs()
-    assert args.algo.replay_ratio == 0.25 and args.loop.num_envs == 1024 and args.env.obs_type == "pixels"
+    assert args.algo.replay_ratio == 0.125 and args.loop.num_envs == 1024 and args.env.obs_type == "pixels"
     short = train.cpu_default(args, set())
     assert (short.loop.num_envs, short.loop.total_steps) == (train.CPU_NUM_ENVS, train.CPU_TOTAL_STEPS)
     assert all(getattr(short.algo, k) == v for k, v in train.CPU_ALGO.items())

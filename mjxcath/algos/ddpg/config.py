@@ -16,20 +16,20 @@ class DDPGConfig:
 
     unroll_length: int = 1
     """Env steps per env per training iteration."""
-    replay_ratio: float = 0.25
+    replay_ratio: float = 0.125
     """Gradient steps per env step: each iteration makes ``round(replay_ratio * num_envs * unroll_length)``
     updates (docs/ALGORITHMS.md: 8 updates per 1024 env steps left the critic starved)."""
     updates_per_iteration: int | None = None
     """Gradient steps per training iteration, overriding ``replay_ratio`` when set."""
     batch_size: int = 256
     """Transitions per gradient step."""
-    replay_size: int = 1_000_000
+    replay_size: int = 300_000
     """Replay capacity in transitions (rounded down to a multiple of num_envs)."""
     replay_compact_pixels: bool = True
     """For pixel envs with ``render_from_state``: store render states, re-render sampled batches."""
-    warmup_steps: int = 10_000
+    warmup_steps: int = 5_000
     """Env steps with uniform random actions at the start."""
-    learning_starts: int = 10_000
+    learning_starts: int = 5_000
     """Env steps before the first gradient step."""
     gamma: float = 0.99
     """Discount."""
@@ -51,7 +51,7 @@ class DDPGConfig:
     """Rewards are multiplied by this in the critic target."""
     noise_type: str = "gaussian"
     """Exploration noise: gaussian | ou (Ornstein-Uhlenbeck, reset at episode ends)."""
-    noise_std: float = 0.2
+    noise_std: float = 0.3
     """Noise scale (Gaussian std, or OU sigma) of env 0."""
     noise_std_max: float = 0.0
     """If > noise_std: per-env noise scales spread linearly from noise_std (env 0) to this (last env)."""
