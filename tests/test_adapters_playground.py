@@ -53,6 +53,7 @@ def test_playground_wrappers_count_episodes_and_reset_like_a_reset() -> None:
     assert nav.auto_reset is False
 
 
+@pytest.mark.slow  # the wrappers' test above is the fast one
 def test_brax_ppo_trains_on_it(monkeypatch: pytest.MonkeyPatch) -> None:
     """brax's own PPO ``train`` with Playground's wrapper for a few iterations: the parameters move and the
     rewards it reports are finite."""

@@ -22,6 +22,7 @@ def _load_script():
     return module
 
 
+@pytest.mark.slow  # tests/test_adapters.py (gymnasium's env checker) is the fast one
 def test_skrl_ppo_trains_on_the_vector_env() -> None:
     main = _load_script().main
     # the tiny wire on MuJoCo C, 5-step episodes: 24 steps of 4 envs, a PPO update every 8 steps

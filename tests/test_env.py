@@ -199,9 +199,10 @@ def test_outside_lumen_check(c_env):
     assert float(s.metrics["head_outside_lumen"]) == 0.0
 
 
-def test_pixel_obs_for_1024_envs_under_jit_vmap():
-    """Image observations for 1024 envs in one jitted, vmapped step (no host round-trip per env)."""
-    n = 1024
+@pytest.mark.parametrize("n", [64, pytest.param(1024, marks=pytest.mark.slow)])
+def test_pixel_obs_for_many_envs_under_jit_vmap(n):
+    """Image observations for n envs in one jitted, vmapped step (no host round-trip per env); 1024 in the slow
+    suite."""
     env = tiny_env(obs_type="pixels", num_envs=n, image_size=64)
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
     s = jax.jit(jax.vmap(env.step))(s, jnp.tile(jnp.array([1.0, 0.0], jnp.float32), (n, 1)))
