@@ -62,17 +62,7 @@ class _TopView:
     """The top view of any env state (state-observation envs too): (H, W, 3) uint8 frames."""
 
     def __init__(self, env: CatheterNavigation) -> None:
-        from mjxcath.render import TopViewRenderer
-
-        size = env.config.image_size
-        self._renderer = TopViewRenderer(
-            env.mj_model,
-            env.scene.phantom,
-            width=size,
-            height=size,
-            catheter_geoms=env.scene.catheter_geoms,
-            min_radius_px=0.5 * env.config.min_wire_px,
-        )
+        self._renderer = env.top_view_renderer()
         target = env.target_pos
 
         def frame(data: Any) -> jax.Array:

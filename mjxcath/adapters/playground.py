@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
+from mjxcath.envs.base import State as NavState
 from mjxcath.envs.navigation import CatheterNavigation, NavConfig
 from mjxcath.extras import require
 
@@ -66,10 +67,7 @@ class CathNavPlayground(_pg.MjxEnv):
         fresh = jnp.any(ro.head != info["head"])  # the wrapper swapped in a reset's data: restart bookkeeping
         info["head"] = jnp.where(fresh, ro.head, info["head"])
         if "render_state" in info:
-            frame = env._renderer.capsule_state(ro.cath_pos, ro.cath_axis)
-            restarted = jnp.repeat(frame[None], env.config.frame_stack, axis=0).astype(
-                info["render_state"].dtype
-            )
+            restarted = env.render_state_of(ro).astype(info["render_state"].dtype)
             info["render_state"] = jnp.where(fresh, restarted, info["render_state"])
         inner = env.step(self._to_mjxcath(state.replace(info=info)), action)
         out = self._to_playground(inner)
@@ -112,7 +110,5 @@ class CathNavPlayground(_pg.MjxEnv):
         )
 
     @staticmethod
-    def _to_mjxcath(s: State) -> Any:
-        from mjxcath.envs.base import State as NavState
-
+    def _to_mjxcath(s: State) -> NavState:
         return NavState(data=s.data, obs=s.obs, reward=s.reward, done=s.done, metrics=s.metrics, info=s.info)

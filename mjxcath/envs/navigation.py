@@ -208,18 +208,7 @@ class CatheterNavigation(Env):
                 f"NavConfig.shaping needs a centerline to the target {self.target_name!r}; phantom {phan.name!r} "
                 f"has centerlines for {sorted(phan.centerlines)}; pass shaping=0 to train on eq. (1) alone"
             )
-        self._renderer = None
-        if config.obs_type in ("pixels", "both"):
-            from mjxcath.render import TopViewRenderer
-
-            self._renderer = TopViewRenderer(
-                m,
-                phan,
-                width=config.image_size,
-                height=config.image_size,
-                catheter_geoms=self.scene.catheter_geoms,
-                min_radius_px=0.5 * config.min_wire_px,
-            )
+        self._renderer = self.top_view_renderer() if config.obs_type in ("pixels", "both") else None
 
     # ------------------------------------------------------------------ contract
     @property
@@ -326,38 +315,31 @@ class CatheterNavigation(Env):
         # a diverged state must not leak into observations: keep the last finite ones
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
 
+        # the ended episode's bookkeeping; an auto-reset then replaces what belongs to the new episode
+        info = {
+            **state.info,
+            "steps": steps,
+            "truncation": f32(truncated),
+            "terminated": f32(terminated),
+            "final_obs": obs,
+            "final_head": head,
+            "head": head,
+        }
+        if render_state is not None:
+            render_state = jnp.where(diverged, state.info["render_state"], render_state)
+            info["render_state"] = info["final_render_state"] = render_state
         if not self.auto_reset:
-            info = {
-                **state.info,
-                "steps": steps,
-                "truncation": f32(truncated),
-                "terminated": f32(terminated),
-                "final_obs": obs,
-                "final_head": head,
-                "head": head,
-            }
-            if render_state is not None:
-                render_state = jnp.where(diverged, state.info["render_state"], render_state)
-                info["render_state"] = info["final_render_state"] = render_state
             return State(data=d, obs=obs, reward=reward, done=f32(done), metrics=metrics, info=info)
         rng, k_reset = jax.random.split(state.info["rng"])
         reset_data, reset_ro = self._autoreset_candidate(k_reset)
         reset_obs, reset_render_state = self._observe(reset_ro, None, jnp.zeros_like(action))
         data = self.physics.where(done, reset_data, d)
         next_obs = jax.tree.map(lambda r, o: jnp.where(done, r, o), reset_obs, obs)
-        info = {
-            "rng": rng,
-            "steps": jnp.where(done, 0, steps).astype(jnp.int32),
-            "truncation": f32(truncated),
-            "terminated": f32(terminated),
-            "final_obs": obs,
-            "final_head": head,
-            "head": jnp.where(done, reset_ro.head, head),
-        }
+        info["rng"] = rng
+        info["steps"] = jnp.where(done, 0, steps).astype(jnp.int32)
+        info["head"] = jnp.where(done, reset_ro.head, head)
         if render_state is not None:
-            render_state = jnp.where(diverged, state.info["render_state"], render_state)
             info["render_state"] = jnp.where(done, reset_render_state, render_state)
-            info["final_render_state"] = render_state
         return State(data=data, obs=next_obs, reward=reward, done=f32(done), metrics=metrics, info=info)
 
     def applied_action(self, action: jax.Array) -> jax.Array:
@@ -429,18 +411,38 @@ class CatheterNavigation(Env):
         """Observation and (for pixels) the compact render state (frame_stack, n_caps, 6) float16."""
         if self._renderer is None:
             return self.state_observation(ro), None
-        frame = self._renderer.capsule_state(ro.cath_pos, ro.cath_axis)
-        k = self.config.frame_stack
-        if prev_render_state is None:
-            render_state = jnp.repeat(frame[None], k, axis=0)
-        else:
-            render_state = jnp.concatenate([prev_render_state[1:], frame[None]], axis=0)
+        render_state = self.render_state_of(ro, prev_render_state)
         obs: Any = {"pixels": self.render_from_state(render_state)}
         if self.config.obs_type == "both":
             obs["state"] = self.state_observation(ro)
         if self.config.proprio:
             obs["proprio"] = self.proprioception(ro, last_action)
         return (obs["pixels"] if len(obs) == 1 else obs), render_state
+
+    def render_state_of(self, ro: Readout, prev_render_state: jax.Array | None = None) -> jax.Array:
+        """The compact render state (frame_stack, n_caps, 6) after ``ro``: ``ro``'s frame pushed onto
+        ``prev_render_state``, or repeated ``frame_stack`` times when there is none (an episode's start)."""
+        frame = self._renderer.capsule_state(ro.cath_pos, ro.cath_axis)
+        if prev_render_state is None:
+            return jnp.repeat(frame[None], self.config.frame_stack, axis=0)
+        return jnp.concatenate([prev_render_state[1:], frame[None]], axis=0)
+
+    def top_view_renderer(self):
+        """A ``TopViewRenderer`` of this env's scene at ``image_size`` with its minimum wire width: the one pixel
+        observations use (a new one for state-observation envs, e.g. to film them)."""
+        if getattr(self, "_renderer", None) is not None:
+            return self._renderer
+        from mjxcath.render import TopViewRenderer
+
+        size = self.config.image_size
+        return TopViewRenderer(
+            self.mj_model,
+            self.scene.phantom,
+            width=size,
+            height=size,
+            catheter_geoms=self.scene.catheter_geoms,
+            min_radius_px=0.5 * self.config.min_wire_px,
+        )
 
     def render_from_state(self, render_state: jax.Array) -> jax.Array:
         """uint8 (H, W, frame_stack) image from a compact render state (frame_stack, n_caps, 6)."""
