@@ -3,12 +3,13 @@
 #   bash scripts/experiments.sh bench     # env throughput and the mass-matrix comparison beside mujoco.rollout
 #   bash scripts/experiments.sh train     # ALGOS x PHANTOMS x SEEDS runs with the current defaults, one after another
 #   bash scripts/experiments.sh eval      # every run: 100 evaluation episodes from the same resets, then Table III
-#   bash scripts/experiments.sh ladder    # rungs 3-4 of the learning ladder (arch2, pixels), three runs side by side
+#   bash scripts/experiments.sh ladder    # the pixel rungs of the learning ladder, side by side on one GPU
 # Settings (environment): RUNS (run folder, default runs), ALGOS (default "ddpg ppo"), PHANTOMS (default "arch1 arch2"),
 # SEEDS (default "0 1 2"), STEPS (env steps per run, default 600000), ENVS (default 1024), EXTRA (more
 # mjxcath-train flags), OUT (bench output folder, default results/bench_local), LIMIT (ladder: each run's
 # wall-clock allowance in s, --time-limit-s; a stopped run goes on from its checkpoint when the ladder is run again),
-# SEED (ladder: default 0), RUNGS (ladder: which of ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2, default all).
+# SEED (ladder: default 0), RUNGS (ladder: NAME or NAME:SEED tokens, see below; default
+# "ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2").
 set -euo pipefail
 RUNS=${RUNS:-runs}
 export PYTHONUNBUFFERED=1
@@ -48,42 +49,54 @@ eval)
   python scripts/table3.py "$RUNS"/*_s* --out "$RUNS/table3"
   ;;
 ladder)
-  # docs/RESULTS.md "The learning ladder", rungs 3 and 4 on arch2 (random initial rotation): DDPG with the
-  # asymmetric critic (actor: pixels + proprioception, critic: state + proprioception), DDPG from pixels +
-  # proprioception, PPO from pixels + proprioception; the three processes share one GPU, each allocating as it
-  # goes. Then one batch of 100 evaluation episodes of 2,000 steps for all three, from the same resets (the
-  # asymmetric actor needs only the pixels env).
+  # docs/RESULTS.md "The learning ladder": pixel runs side by side on one GPU, each allocating as it goes. RUNGS
+  # lists NAME or NAME:SEED (run folder NAME, or NAME_sSEED), NAME one of ddpg_pixels_PHANTOM (DDPG from pixels +
+  # proprioception, 256 envs), ddpg_asym_PHANTOM (the same with the critic on the state + proprioception),
+  # ppo_pixels_PHANTOM (PPO, 1024 envs) and main (the README's main job: `mjxcath-train --num-envs 1024`, the
+  # built-in defaults). Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
+  # the same resets (the asymmetric actor needs only the pixels env).
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   mkdir -p "$RUNS"
   ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000
-    --warmup-steps 5000 --learning-starts 5000 --eval-every 50000)
+    --warmup-steps 5000 --learning-starts 5000 --eval-every 50000 --eval-episodes 20 --eval-max-steps 600)
   rung() {
-    local name=$1 limit=()
-    shift
+    local name=$1 seed=$2 limit=()
+    shift 2
     [ -n "${LIMIT:-}" ] && limit=(--time-limit-s "$LIMIT")
     if [ -d "$RUNS/$name/checkpoints" ]; then
       mjxcath-train --resume "$RUNS/$name" --no-progress-bar "${limit[@]}"
     else
-      mjxcath-train "$@" --env.phantom arch2 --eval-episodes 20 --eval-max-steps 600 --seed "${SEED:-0}" \
-        --runs-dir "$RUNS" --name "$name" --no-progress-bar "${limit[@]}"
+      mjxcath-train "$@" --seed "$seed" --runs-dir "$RUNS" --name "$name" --no-progress-bar "${limit[@]}"
     fi > "$RUNS/$name.log" 2>&1
   }
-  rungs=${RUNGS:-ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2}
-  for r in $rungs; do
+  declare -A groups=()
+  for token in ${RUNGS:-ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2}; do
+    r=${token%%:*} seed=${SEED:-0} name=${token%%:*}
+    [[ $token == *:* ]] && seed=${token#*:} name="${r}_s${token#*:}"
+    phantom=${r##*_}
+    [ "$r" = main ] && phantom=arch1  # the training default
     case $r in
-    ddpg_asym_arch2)
-      rung "$r" "${ddpg[@]}" --env.obs-type both --critic-network.obs-keys state proprio \
-        --actor-network.obs-keys pixels proprio &
+    main) rung "$name" "$seed" ddpg --num-envs 1024 & ;;
+    ddpg_asym_*)
+      rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --env.obs-type both \
+        --critic-network.obs-keys state proprio --actor-network.obs-keys pixels proprio &
       ;;
-    ddpg_pixels_arch2) rung "$r" "${ddpg[@]}" & ;;
-    ppo_pixels_arch2) rung "$r" ppo --num-envs 1024 --total-steps 3000000 --eval-every 500000 & ;;
+    ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" & ;;
+    ppo_pixels_*)
+      rung "$name" "$seed" ppo --env.phantom "$phantom" --num-envs 1024 --total-steps 3000000 --eval-every 500000 \
+        --eval-episodes 20 --eval-max-steps 600 &
+      ;;
     *) echo "unknown rung $r" >&2 && exit 2 ;;
     esac
+    groups[$phantom]+=" $RUNS/$name"
   done
   wait
-  srcs=()
-  for r in $rungs; do srcs+=("$RUNS/$r"); done
-  mjxcath-eval "${srcs[@]}" --env.obs-type pixels --episodes 100 --out "$RUNS/ladder"
+  for phantom in "${!groups[@]}"; do
+    # shellcheck disable=SC2086
+    mjxcath-eval ${groups[$phantom]} --env.phantom "$phantom" --env.obs-type pixels --episodes 100 \
+      --out "$RUNS/ladder_$phantom" &
+  done
+  wait
   ;;
 *)
   sed -n 2,10p "$0"

@@ -36,13 +36,18 @@ class LoopConfig:
     log_every: int = 10_000
     """Env steps between progress reports (0 = only at the end); one jitted call covers the steps between two
     reports."""
-    eval_every: int = 50_000
+    eval_every: int = 100_000
     """Env steps between evaluations of the deterministic policy (0 = only at the end)."""
-    eval_episodes: int = 10
-    """Episodes per evaluation (paper: 10), run in parallel (0 = no evaluation during training: evaluate the
-    exported policy afterwards, e.g. several runs in one batch with ``mjxcath-eval``)."""
-    eval_max_steps: int = 2000
-    """Cap on the steps of an evaluation episode (the env's own time limit normally ends it first)."""
+    eval_episodes: int = 20
+    """Episodes per evaluation (paper: 10), run in parallel: on a GPU 20 cost what 10 do (0 = no evaluation
+    during training: evaluate the exported policy afterwards, e.g. several runs in one batch with
+    ``mjxcath-eval``)."""
+    eval_max_steps: int = 600
+    """Cap on the steps of an evaluation episode during training. A successful episode reaches the target in
+    ~100-300 steps; the cap keeps the evaluations of a policy that does not yet succeed (which would otherwise
+    run the env's full 2,000 steps, ~3 min of latency-bound stepping on a GPU) from dominating the run. The
+    reported numbers come from ``mjxcath-eval`` with the env's 2,000-step episodes; success within the cap is
+    a lower bound of it."""
     checkpoint_every: int = 100_000
     """Env steps between checkpoints of the full training state (0 = only at the end); needs a run_dir."""
     checkpoints_to_keep: int = 3
