@@ -7,15 +7,20 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
+# One persistent XLA cache for the whole test run, shared by the pytest-xdist workers and, through the environment,
+# by the processes the tests start (every CLI run, every kill-and-resume): the many tests that build the same tiny
+# learner or env again compile each program once. It lives beside pytest's own cache (git-ignored); programs are
+# keyed by their HLO and the XLA flags, so edits never hit stale ones.
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_CACHE = os.environ.get("MJXCATH_TEST_XLA_CACHE") or os.path.join(_ROOT, ".pytest_cache", "xla")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-# One persistent XLA cache for the whole test run (each pytest-xdist worker shares it): the many tests that
-# build the same tiny learner or env again (every CLI run, every resume) compile each program once.
-# It lives beside pytest's own cache (git-ignored); programs are keyed by their HLO, so edits never hit stale ones.
-_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-_CACHE = os.environ.get("MJXCATH_TEST_XLA_CACHE") or os.path.join(_ROOT, ".pytest_cache", "xla")
-jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 

@@ -102,6 +102,30 @@ class Learner(Protocol):
 # On device: a chunk of iterations
 
 
+def trace_once(fn: Callable[..., Any], *args: Any) -> tuple[Callable[..., Any], Any]:
+    """``(apply, out_shapes)``: ``fn(*args)`` traced once to a jaxpr. ``apply(*args)`` evaluates that jaxpr, so
+    code that needs both the output shapes of a computation (e.g. the zeros of a ``lax.cond``'s other branch, a
+    loop's accumulator) and the computation itself traces it once, not twice (tracing the learners' update
+    steps is most of a run's start-up time on a CPU). Works inside an outer trace: values ``fn`` closes over
+    become the jaxpr's constants."""
+    closed, out_shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
+    out_tree = jax.tree.structure(out_shapes)
+    run = _jaxpr_as_fun(closed)
+
+    def apply(*a: Any) -> Any:
+        return jax.tree.unflatten(out_tree, run(*jax.tree.leaves(a)))
+
+    return apply, out_shapes
+
+
+def _jaxpr_as_fun(closed: Any) -> Callable[..., Any]:
+    try:
+        from jax.extend.core import jaxpr_as_fun
+    except ImportError:  # pragma: no cover - older layouts
+        from jax._src.core import jaxpr_as_fun
+    return jaxpr_as_fun(closed)
+
+
 def scan_chunk(
     iteration: Callable[[Any], tuple[Any, Metrics, jax.Array]],
     ts: Any,
@@ -115,12 +139,12 @@ def scan_chunk(
     an iteration that made no update), or its sum for keys in ``totals``; plus the episode statistics of
     ``ts.stats`` since the previous chunk, whose aggregates are then reset.
     """
-    shapes = jax.eval_shape(iteration, ts)[1]
-    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, jnp.float32), shapes)
+    step, shapes = trace_once(iteration, ts)
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, jnp.float32), shapes[1])
 
     def body(_: jax.Array, carry: tuple[Any, Metrics, jax.Array]) -> tuple[Any, Metrics, jax.Array]:
         ts, acc, total_weight = carry
-        ts, m, weight = iteration(ts)
+        ts, m, weight = step(ts)
         weight = jnp.asarray(weight, jnp.float32)
         acc = {
             k: acc[k] + (v.astype(jnp.float32) if k in totals else weight * v.astype(jnp.float32))

@@ -261,12 +261,12 @@ class Learner:
         if cfg.actor_delay == 1:
             ts, a_metrics = actor_step(ts)
         else:
+            step, shapes = loop.trace_once(actor_step, ts)
 
             def no_actor_step(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-                shapes = jax.eval_shape(actor_step, ts)[1]
-                return ts, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+                return ts, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[1])
 
-            ts, a_metrics = jax.lax.cond(ts.updates % cfg.actor_delay == 0, actor_step, no_actor_step, ts)
+            ts, a_metrics = jax.lax.cond(ts.updates % cfg.actor_delay == 0, step, no_actor_step, ts)
         return ts, {"critic_loss": c_loss, **c_aux, **a_metrics}
 
     def train_iteration(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array], jax.Array]:
@@ -292,13 +292,14 @@ class Learner:
             means = jax.tree.map(jnp.mean, m) | actor
             return ts, means | {"updates": jnp.float32(n_updates)}
 
+        learn_once, shapes = loop.trace_once(learn, ts)
+
         def skip(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-            shapes = jax.eval_shape(learn, ts)[1]
-            return ts, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+            return ts, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[1])
 
         start = jnp.logical_and(ts.env_steps >= cfg.learning_starts, ts.buffer.size >= cfg.n_step)
         start = jnp.logical_and(start, n_updates > 0)
-        ts, metrics = jax.lax.cond(start, learn, skip, ts)
+        ts, metrics = jax.lax.cond(start, learn_once, skip, ts)
         return ts, metrics, start.astype(jnp.float32)
 
     def train_chunk(
