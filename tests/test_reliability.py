@@ -379,6 +379,7 @@ def test_missing_offscreen_gl_fails_under_ci_and_skips_elsewhere(monkeypatch: py
         (["--steps", "0"], "--steps must be >= 1, got 0"),
         (["--batch-sizes", "8", "0"], "--batch-sizes must be one or more sizes >= 1, got (8, 0)"),
         (["--num-threads", "0"], "--num-threads must be >= 1"),
+        (["--repeats", "0"], "--repeats must be >= 1, got 0"),
         (["--sim", "fastest"], "--sim 'fastest' is not a sim preset; choose one of"),
         (["--phantom", "aorta"], "--phantom 'aorta' is not a phantom; choose one of"),
     ],

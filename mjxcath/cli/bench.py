@@ -29,6 +29,9 @@ class BenchArgs:
     """Env batch sizes."""
     steps: int = 50
     """Control steps timed per batch size (after a warm-up run of the same length)."""
+    repeats: int = 3
+    """Timings per batch size, the env's and ``mujoco.rollout``'s alternating, each from the same state with the
+    same actions; the rows give the median of each (on a shared machine single timings move by 10-20 %)."""
     impl: Literal["c", "warp", "jax"] | None = None
     """Physics backend of the env (None: warp on a GPU, MuJoCo C otherwise)."""
     sim: str = "nofluid_stiff"
@@ -53,14 +56,18 @@ class BenchArgs:
             raise ValueError(f"--batch-sizes must be one or more sizes >= 1, got {self.batch_sizes}")
         if self.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {self.steps}")
+        if self.repeats < 1:
+            raise ValueError(f"--repeats must be >= 1, got {self.repeats}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"--num-threads must be >= 1 (or left out: every core), got {self.num_threads}")
 
 
 def bench_env(args: BenchArgs, batch: int) -> dict:
-    """Control steps/s of ``batch`` envs in one jitted scan (compile and warm-up excluded)."""
+    """Control steps/s of ``batch`` envs in one jitted scan (compile and warm-up excluded). Also returns, for
+    the rollout baseline, the physics state the timed scan started from and its actions (``_start``,
+    ``_actions``), so that both measure the same work."""
     import jax
-    import jax.numpy as jnp
+    import numpy as np
 
     import mjxcath
     from mjxcath.algos.acting import batched_reset, batched_step
@@ -77,42 +84,95 @@ def bench_env(args: BenchArgs, batch: int) -> dict:
     reset = jax.jit(lambda k: batched_reset(env, k, batch))
 
     @jax.jit
-    def run(state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
+    def run(state, actions):
+        def body(s, a):
             s = batched_step(env, s, a)
             return s, (s.metrics["contact_overflow"].max(), s.metrics["num_contacts"].mean())
 
-        return jax.lax.scan(body, state, jax.random.split(key, args.steps))
+        return jax.lax.scan(body, state, actions)
 
+    rng = np.random.default_rng(0)
+    warm_actions, actions = (
+        rng.uniform(-1.0, 1.0, (args.steps, batch, env.action_size)).astype(np.float32) for _ in range(2)
+    )
     state = reset(jax.random.PRNGKey(0))
     jax.block_until_ready(state.obs)
     t0 = time.perf_counter()
-    compiled = run.lower(state, jax.random.PRNGKey(1)).compile()
+    compiled = run.lower(state, warm_actions).compile()
     t_compile = time.perf_counter() - t0
-    state, _ = compiled(state, jax.random.PRNGKey(1))  # warm-up
+    state, _ = compiled(state, warm_actions)  # warm-up
     jax.block_until_ready(state.obs)
-    t0 = time.perf_counter()
-    state, (overflow, contacts) = compiled(state, jax.random.PRNGKey(2))
-    jax.block_until_ready(state.obs)
-    t_run = time.perf_counter() - t0
-    ctrl = batch * args.steps / t_run
+    start = rollout_start(env, state.data)
+    out = {}
+
+    def timed() -> float:
+        """Seconds of the timed scan, from the same state each time (the physics state is a value)."""
+        t0 = time.perf_counter()
+        end, out["stats"] = compiled(state, actions)
+        jax.block_until_ready(end.obs)
+        return time.perf_counter() - t0
+
+    t_run = timed()
+    overflow, contacts = out["stats"]
     return {
         "backend": f"env impl={env.impl}",
         "batch": batch,
         "obs": args.obs,
-        "control_steps_per_s": ctrl,
+        "control_steps_per_s": batch * args.steps / t_run,
         "ms_per_batched_step": 1e3 * t_run / args.steps,
         "compile_s": t_compile,
-        "overflow_steps": int(jnp.sum(overflow > 0)),
-        "mean_contacts": float(jnp.mean(contacts)),
+        "overflow_steps": int(np.sum(np.asarray(overflow) > 0)),
+        "mean_contacts": float(np.mean(np.asarray(contacts))),
         "_env": env,
+        "_start": start,
+        "_actions": np.swapaxes(actions, 0, 1),  # (batch, steps, nu)
+        "_timed": timed,
     }
 
 
-def bench_rollout(env, batch: int, steps: int, num_threads: int | None) -> dict:
+def rollout_start(env, data) -> tuple:
+    """``(states (batch, nstate) mjSTATE_FULLPHYSICS, warm start (batch, nv) or None)`` of a batched physics
+    state of ``env``: MuJoCo C's own state (``impl="c"``) or an ``mjx.Data``'s fields."""
+    import mujoco
+    import numpy as np
+
+    from mjxcath.bench.rollout import full_state
+
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    if env.impl == "c":
+        from mjxcath.sim.mujoco_c import STATE_SPEC
+
+        bits = np.asarray(data.state)
+        raw = np.ascontiguousarray(bits).view(np.float64).reshape(bits.shape[0], -1)
+        mocap = np.asarray(data.mocap_pos, np.float64)
+        states, warm = [], []
+        for i in range(raw.shape[0]):
+            mujoco.mj_setState(m, d, raw[i], STATE_SPEC)
+            d.mocap_pos[:] = mocap[i]
+            states.append(full_state(m, d))
+            warm.append(d.qacc_warmstart.copy())
+        return np.stack(states), np.stack(warm)
+    fields = {k: np.asarray(getattr(data, k)) for k in ("qpos", "qvel", "act", "mocap_pos", "mocap_quat")}
+    states = []
+    for i in range(fields["qpos"].shape[0]):
+        for k, v in fields.items():
+            getattr(d, k)[:] = v[i].reshape(getattr(d, k).shape)
+        d.time = float(np.asarray(data.time)[i])
+        states.append(full_state(m, d))
+    warm = getattr(data, "qacc_warmstart", None)
+    return np.stack(states), (None if warm is None else np.asarray(warm, np.float64))
+
+
+def bench_rollout(
+    env, batch: int, steps: int, num_threads: int | None, start=None, actions=None, between=None, repeats=1
+) -> dict:
     """``mujoco.rollout`` of ``batch`` envs for ``steps`` control steps (``substeps`` physics steps each, the
-    control held), all host threads, persistent thread pool; the first call (pool start) is not timed."""
+    control held), all host threads, persistent thread pool; the first call (pool start) is not timed. From
+    ``start`` (``rollout_start``: the state the env's timed scan began from, with its solver warm start) with
+    ``actions`` (batch, steps, nu), the env's own, when given; else from the initial state with random
+    controls. ``repeats`` timings, each followed by a call of ``between`` (e.g. another timing of the env) if given:
+    the median, with every timing in ``times_s``."""
     import mujoco
     import numpy as np
     from mujoco import rollout
@@ -123,21 +183,32 @@ def bench_rollout(env, batch: int, steps: int, num_threads: int | None) -> dict:
     m = env.mj_model
     sub = env.scene.physics.substeps
     nthread = num_threads or default_num_threads()
-    s0 = initial_state(m)
-    rng = np.random.default_rng(0)
-    ctrl = held_controls(rng.uniform(-1, 1, (batch, steps, m.nu)), sub)
+    if start is None:
+        states, warm = np.tile(initial_state(m), (batch, 1)), None
+    else:
+        states, warm = start
+    if actions is None:
+        actions = np.random.default_rng(0).uniform(-1, 1, (batch, steps, m.nu))
+    ctrl = held_controls(np.asarray(actions), sub)
     datas = [mujoco.MjData(m) for _ in range(nthread)]
+    times = []
     with rollout.Rollout(nthread=nthread) as r:
-        r.rollout(m, datas, np.tile(s0, (batch, 1)), ctrl[:, : 2 * sub])  # start the pool
-        t0 = time.perf_counter()
-        r.rollout(m, datas, np.tile(s0, (batch, 1)), ctrl)
-        t = time.perf_counter() - t0
+        r.rollout(m, datas, states, ctrl[:, : 2 * sub], initial_warmstart=warm)  # start the pool
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r.rollout(m, datas, states, ctrl, initial_warmstart=warm)
+            times.append(time.perf_counter() - t0)
+            if between is not None:
+                between()
+    t = float(np.median(times))
     return {
         "backend": f"mujoco.rollout {nthread} threads",
         "batch": batch,
         "obs": "-",
         "control_steps_per_s": batch * steps / t,
         "ms_per_batched_step": 1e3 * t / steps,
+        "times_s": times,
+        "start": "initial state" if start is None else "the env's state at the start of its timed steps",
     }
 
 
@@ -161,13 +232,33 @@ def to_markdown(rows: list[dict], header: str) -> str:
 
 def run(args: BenchArgs) -> list[dict]:
     """Every row of the benchmark (printed as JSON lines while it runs)."""
+    import numpy as np
+
     rows = []
     for b in args.batch_sizes:
         r = bench_env(args, b)
-        env = r.pop("_env")
+        env, start, actions, timed = r.pop("_env"), r.pop("_start"), r.pop("_actions"), r.pop("_timed")
         rows.append(r)
-        if args.rollout_baseline:
-            base = bench_rollout(env, b, args.steps, args.num_threads)
+        env_times = [1e-3 * r["ms_per_batched_step"] * args.steps]
+
+        def time_env(times: list = env_times, timed=timed) -> None:
+            if len(times) < args.repeats:
+                times.append(timed())
+
+        base = None
+        if args.rollout_baseline:  # alternating: env, rollout, env, rollout, ...
+            base = bench_rollout(
+                env, b, args.steps, args.num_threads, start, actions, between=time_env, repeats=args.repeats
+            )
+        while len(env_times) < args.repeats:
+            time_env()
+        t = float(np.median(env_times))
+        r.update(
+            control_steps_per_s=b * args.steps / t,
+            ms_per_batched_step=1e3 * t / args.steps,
+            times_s=env_times,
+        )
+        if base is not None:
             r["ratio"] = r["control_steps_per_s"] / base["control_steps_per_s"]
             rows.append(base)
         for row in rows[-2:] if args.rollout_baseline else rows[-1:]:
@@ -195,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         f"### {args.phantom} / `{args.sim}` / {args.obs} observations\n\n"
         f"Machine: {machine}, {os.cpu_count()} CPU threads. Commit `{provenance.commit()}`. "
         f"Command: `{provenance.command_line()}`. Timed: {args.steps} control steps per batch (random actions, "
-        "auto-reset on), compile and warm-up excluded."
+        "auto-reset on) after as many warm-up steps, compile excluded; `mujoco.rollout` from the same states with "
+        "the same actions."
     )
     md = to_markdown(rows, header)
     print(md)

@@ -2,8 +2,8 @@
 
 The whole batch of envs steps in ONE host callback per env step (``jax.pure_callback`` with
 ``vmap_method="expand_dims"``, so ``jax.vmap(env.step)`` hands the callback every env at once). The callback
-splits the batch over a pool of threads, each stepping its envs with its own ``MjData`` (``mj_step`` releases
-the GIL, so all host cores work), and returns the new states with the ``Readout`` the env needs: joint state,
+hands the batch to a pool of threads, each with its own ``MjData`` taking the next env as it finishes one
+(``mj_step`` releases the GIL, so all host cores work), and returns the new states with the ``Readout`` the env needs: joint state,
 head, catheter capsule poses and the wall contacts from MuJoCo C's own ``d.contact`` / ``d.efc_force`` arrays.
 
 The physics state stays exact: a ``CData`` holds MuJoCo's float64 integration state (``mjSTATE_FULLPHYSICS`` and
@@ -157,13 +157,16 @@ class HostStepper:
                 for i in range(n):
                     self._run_env(self._datas[0], i, state, mocap, ctrl, out, substeps)
             else:
-                chunks = np.array_split(np.arange(n), min(n, self.num_threads))
+                # each thread takes the next env as it finishes one (envs in contact step slower): no thread
+                # idles at the end of the batch while the other still has a fixed share left. Every env's
+                # state (with the solver's warm start) is restored whole, so which MjData steps it is immaterial.
+                todo = iter(range(n))
 
                 def work(k: int) -> None:
-                    for i in chunks[k]:
-                        self._run_env(self._datas[k], int(i), state, mocap, ctrl, out, substeps)
+                    for i in todo:
+                        self._run_env(self._datas[k], i, state, mocap, ctrl, out, substeps)
 
-                list(self._pool.map(work, range(len(chunks))))
+                list(self._pool.map(work, range(min(n, self.num_threads))))
         return out
 
 
