@@ -17,7 +17,7 @@ from helpers import refused
 
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
-from mjxcath.cli import evaluate
+from mjxcath.cli import eval_output, evaluate
 from mjxcath.envs import NavConfig
 from mjxcath.policy_file import read_policy
 
@@ -192,7 +192,7 @@ def test_eval_json_is_written_whole_or_not_at_all(
         f.write('{"episodes": 1, "summ')  # type: ignore[attr-defined]
         raise OSError("disk full")
 
-    monkeypatch.setattr(evaluate.json, "dump", dies_mid_write)
+    monkeypatch.setattr(eval_output.json, "dump", dies_mid_write)
     with pytest.raises(OSError, match="disk full"):
         evaluate.main([path, "--episodes", "1", "--out", out])
     assert open(out + ".json").read() == before
