@@ -7,7 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
+import runpy
 import sys
 
 import jax
@@ -184,7 +184,9 @@ def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) 
 # ---- scripts ----
 
 
-def test_scripts_wrap_the_entry_points_and_import_no_script() -> None:
+def test_scripts_wrap_the_entry_points_and_import_no_script(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     """``python scripts/train_mjx.py`` is ``mjxcath-train`` (and likewise eval/export); no script reaches into
     another through ``sys.path``."""
     for script, module in (("train_mjx", "train"), ("evaluate", "evaluate"), ("export_policy", "export")):
@@ -193,14 +195,12 @@ def test_scripts_wrap_the_entry_points_and_import_no_script() -> None:
     for name in sorted(os.listdir(os.path.join(ROOT, "scripts"))):
         if name.endswith(".py"):
             assert "sys.path.insert" not in open(os.path.join(ROOT, "scripts", name)).read(), name
-    proc = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "scripts", "train_mjx.py"), "ppo", "--help"],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")},
-        timeout=300,
-    )
-    assert proc.returncode == 0 and "--clip-eps" in proc.stdout and "--num-envs" in proc.stdout, proc.stderr
+    # run as a script (``__main__``) in this process: a new interpreter would spend ~8 s importing jax and MJX
+    monkeypatch.setattr(sys, "argv", [os.path.join(ROOT, "scripts", "train_mjx.py"), "ppo", "--help"])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(sys.argv[0], run_name="__main__")
+    out = capsys.readouterr().out
+    assert exit_info.value.code == 0 and "--clip-eps" in out and "--num-envs" in out, out[-2000:]
 
 
 def test_pyproject_declares_the_entry_points() -> None:

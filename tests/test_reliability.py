@@ -271,6 +271,7 @@ raise SystemExit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_sigkill_during_a_checkpoint_save_then_resume_matches_an_uninterrupted_run(
     tmp_path: os.PathLike,
 ) -> None:
