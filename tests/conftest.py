@@ -26,3 +26,24 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # the shared checks in helpers.py report their operands on failure, as asserts in the test files do
 pytest.register_assert_rewrite("helpers")
+
+# The test files that take longest on a 2-core CPU (seconds with a cold XLA cache, measured with --durations),
+# collected first: ``-n 2 --dist loadfile`` hands out whole files in collection order, and longest-first keeps
+# both workers busy to the end instead of leaving one of them a long file at the tail.
+_LONGEST_FIRST = (
+    "test_reliability.py",  # ~45 s
+    "test_cli.py",  # ~50 s
+    "test_ppo_options.py",  # ~50 s
+    "test_ddpg.py",  # ~40 s
+    "test_env_options.py",  # ~37 s
+    "test_parity.py",  # ~35 s
+    "test_algos_common.py",  # ~35 s
+    "test_ppo.py",  # ~32 s
+    "test_reliability_eval.py",  # ~32 s
+    "test_render.py",  # ~31 s
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its own order
