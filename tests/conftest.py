@@ -31,16 +31,16 @@ pytest.register_assert_rewrite("helpers")
 # collected first: ``-n 2 --dist loadfile`` hands out whole files in collection order, and longest-first keeps
 # both workers busy to the end instead of leaving one of them a long file at the tail.
 _LONGEST_FIRST = (
-    "test_reliability.py",  # ~45 s
     "test_cli.py",  # ~50 s
     "test_ppo_options.py",  # ~50 s
-    "test_ddpg.py",  # ~40 s
+    "test_reliability.py",  # ~45 s
     "test_env_options.py",  # ~37 s
     "test_parity.py",  # ~35 s
     "test_algos_common.py",  # ~35 s
-    "test_ppo.py",  # ~32 s
     "test_reliability_eval.py",  # ~32 s
     "test_render.py",  # ~31 s
+    "test_loop.py",  # ~28 s
+    "test_evaluate.py",  # ~26 s
 )
 
 

@@ -161,6 +161,7 @@ def test_bootstrap_on_truncation_not_termination() -> None:
 # ---- learning ----
 
 
+@pytest.mark.slow
 def test_ddpg_solves_bandit() -> None:
     """Reaches the known optimum a*(c) = 0.5 c + (0.3, -0.2) of the 1-step contextual bandit."""
     env = BanditEnv()

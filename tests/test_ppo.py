@@ -170,6 +170,7 @@ def test_rollout_bootstraps_on_final_obs_value() -> None:
 # Learning, determinism, resume
 
 
+@pytest.mark.slow
 def test_ppo_solves_bandit_probe() -> None:
     """The shared 1-step bandit probe: the deterministic policy gets close to the known optimum a*(c)."""
     # measured for seeds 0-2: RMS error 0.05-0.15, eval > -0.035
