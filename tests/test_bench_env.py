@@ -11,12 +11,12 @@ import numpy as np
 
 import mjxcath
 from mjxcath.algos.acting import batched_reset, batched_step
-from mjxcath.bench.rollout import held_controls
+from mjxcath.bench.rollout import held_controls, start_of_env
 from mjxcath.cli import bench
 
 
 def test_rollout_from_the_envs_state_with_its_actions_ends_where_the_env_does() -> None:
-    """MuJoCo C env (arch1, training preset, 2 envs): after 4 steps, ``rollout_start`` of the batch and 3 more of
+    """MuJoCo C env (arch1, training preset, 2 envs): after 4 steps, ``start_of_env`` of the batch and 3 more of
     the env's actions in ``mujoco.rollout`` give the env's joint positions (float32 readout) after those steps."""
     env = mjxcath.make("navigate", phantom="arch1", obs_type="state", impl="c", num_envs=2)
     step = jax.jit(lambda s, a: batched_step(env, s, a))
@@ -24,7 +24,7 @@ def test_rollout_from_the_envs_state_with_its_actions_ends_where_the_env_does() 
     rng = np.random.default_rng(0)
     for _ in range(4):
         state = step(state, jnp.asarray(rng.uniform(-1, 1, (2, 2)), jnp.float32))
-    start, warm = bench.rollout_start(env, state.data)
+    start, warm = start_of_env(env, state.data)
     actions = rng.uniform(-1, 1, (3, 2, 2)).astype(np.float32)
     for a in actions:
         state = step(state, jnp.asarray(a))

@@ -31,6 +31,44 @@ def initial_state(m: mujoco.MjModel) -> np.ndarray:
     return full_state(m, mujoco.MjData(m))
 
 
+def full_states_of_fields(m: mujoco.MjModel, fields: dict[str, Any]) -> np.ndarray:
+    """``full_state`` (batch, nstate) of a batch given as ``mjx.Data``-like fields: ``qpos``, ``qvel``, ``act``,
+    ``mocap_pos``, ``mocap_quat`` (batch, ...) and ``time`` (batch,)."""
+    d = mujoco.MjData(m)
+    batch = np.shape(fields["qpos"])[0]
+    states = np.zeros((batch, mujoco.mj_stateSize(m, FULLPHYSICS)))
+    for i in range(batch):
+        for name in ("qpos", "qvel", "act", "mocap_pos", "mocap_quat"):
+            getattr(d, name)[:] = np.asarray(fields[name][i]).reshape(getattr(d, name).shape)
+        d.time = float(fields["time"][i])
+        states[i] = full_state(m, d)
+    return states
+
+
+def start_of_env(env: Any, data: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(states (batch, nstate) mjSTATE_FULLPHYSICS, solver warm start (batch, nv) or None)`` of a batched
+    physics state of the navigation env ``env``, for ``mujoco.rollout`` to go on from: MuJoCo C's own state
+    (``impl="c"``) or an ``mjx.Data``'s fields."""
+    m = env.mj_model
+    if env.impl == "c":
+        from mjxcath.sim.mujoco_c import STATE_SPEC
+
+        bits = np.ascontiguousarray(np.asarray(data.state))
+        raw = bits.view(np.float64).reshape(bits.shape[0], -1)
+        mocap = np.asarray(data.mocap_pos, np.float64)
+        d = mujoco.MjData(m)
+        states, warm = [], []
+        for i in range(raw.shape[0]):
+            mujoco.mj_setState(m, d, raw[i], STATE_SPEC)
+            d.mocap_pos[:] = mocap[i]
+            states.append(full_state(m, d))
+            warm.append(d.qacc_warmstart.copy())
+        return np.stack(states), np.stack(warm)
+    fields = {k: np.asarray(getattr(data, k)) for k in WARM_FIELDS if k != "qacc_warmstart"}
+    warm = getattr(data, "qacc_warmstart", None)
+    return full_states_of_fields(m, fields), (None if warm is None else np.asarray(warm, np.float64))
+
+
 def held_controls(ctrl: np.ndarray, substeps: int) -> np.ndarray:
     """Controls per env and control step (batch, T, nu), each held for ``substeps`` physics steps:
     float64 (batch, T * substeps, nu), the layout ``mujoco.rollout`` takes."""
@@ -88,13 +126,7 @@ def rollout_baseline(
         states, warmstart, t_start = np.repeat(initial_state(m)[None], batch, axis=0), None, 0
         row["start"] = "initial state (no GPU run of this pair)"
     else:
-        d = mujoco.MjData(m)
-        states = np.zeros((batch, mujoco.mj_stateSize(m, FULLPHYSICS)))
-        for i in range(batch):
-            for name in ("qpos", "qvel", "act", "mocap_pos", "mocap_quat"):
-                getattr(d, name)[:] = warm[name][i].reshape(getattr(d, name).shape)
-            d.time = float(warm["time"][i])
-            states[i] = full_state(m, d)
+        states = full_states_of_fields(m, warm)
         warmstart, t_start = warm["qacc_warmstart"].astype(np.float64), warm["t_start"]
         row["start"] = f"warmed GPU state of {warm['variant']} after {t_start} control steps"
     ctrl = controls[t_start : t_start + steps]  # (steps, batch, nu)

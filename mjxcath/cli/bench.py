@@ -71,6 +71,7 @@ def bench_env(args: BenchArgs, batch: int) -> dict:
 
     import mjxcath
     from mjxcath.algos.acting import batched_reset, batched_step
+    from mjxcath.bench.rollout import start_of_env
 
     env = mjxcath.make(
         "navigate",
@@ -102,18 +103,17 @@ def bench_env(args: BenchArgs, batch: int) -> dict:
     t_compile = time.perf_counter() - t0
     state, _ = compiled(state, warm_actions)  # warm-up
     jax.block_until_ready(state.obs)
-    start = rollout_start(env, state.data)
-    out = {}
+    start = start_of_env(env, state.data)
 
-    def timed() -> float:
-        """Seconds of the timed scan, from the same state each time (the physics state is a value)."""
+    def timed() -> tuple[float, tuple]:
+        """Seconds of the timed scan and its per-step statistics, from the same state each time (the physics
+        state is a value)."""
         t0 = time.perf_counter()
-        end, out["stats"] = compiled(state, actions)
+        end, stats = compiled(state, actions)
         jax.block_until_ready(end.obs)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, stats
 
-    t_run = timed()
-    overflow, contacts = out["stats"]
+    t_run, (overflow, contacts) = timed()
     return {
         "backend": f"env impl={env.impl}",
         "batch": batch,
@@ -123,6 +123,7 @@ def bench_env(args: BenchArgs, batch: int) -> dict:
         "compile_s": t_compile,
         "overflow_steps": int(np.sum(np.asarray(overflow) > 0)),
         "mean_contacts": float(np.mean(np.asarray(contacts))),
+        "times_s": [t_run],
         "_env": env,
         "_start": start,
         "_actions": np.swapaxes(actions, 0, 1),  # (batch, steps, nu)
@@ -130,46 +131,12 @@ def bench_env(args: BenchArgs, batch: int) -> dict:
     }
 
 
-def rollout_start(env, data) -> tuple:
-    """``(states (batch, nstate) mjSTATE_FULLPHYSICS, warm start (batch, nv) or None)`` of a batched physics
-    state of ``env``: MuJoCo C's own state (``impl="c"``) or an ``mjx.Data``'s fields."""
-    import mujoco
-    import numpy as np
-
-    from mjxcath.bench.rollout import full_state
-
-    m = env.mj_model
-    d = mujoco.MjData(m)
-    if env.impl == "c":
-        from mjxcath.sim.mujoco_c import STATE_SPEC
-
-        bits = np.asarray(data.state)
-        raw = np.ascontiguousarray(bits).view(np.float64).reshape(bits.shape[0], -1)
-        mocap = np.asarray(data.mocap_pos, np.float64)
-        states, warm = [], []
-        for i in range(raw.shape[0]):
-            mujoco.mj_setState(m, d, raw[i], STATE_SPEC)
-            d.mocap_pos[:] = mocap[i]
-            states.append(full_state(m, d))
-            warm.append(d.qacc_warmstart.copy())
-        return np.stack(states), np.stack(warm)
-    fields = {k: np.asarray(getattr(data, k)) for k in ("qpos", "qvel", "act", "mocap_pos", "mocap_quat")}
-    states = []
-    for i in range(fields["qpos"].shape[0]):
-        for k, v in fields.items():
-            getattr(d, k)[:] = v[i].reshape(getattr(d, k).shape)
-        d.time = float(np.asarray(data.time)[i])
-        states.append(full_state(m, d))
-    warm = getattr(data, "qacc_warmstart", None)
-    return np.stack(states), (None if warm is None else np.asarray(warm, np.float64))
-
-
 def bench_rollout(
     env, batch: int, steps: int, num_threads: int | None, start=None, actions=None, between=None, repeats=1
 ) -> dict:
     """``mujoco.rollout`` of ``batch`` envs for ``steps`` control steps (``substeps`` physics steps each, the
     control held), all host threads, persistent thread pool; the first call (pool start) is not timed. From
-    ``start`` (``rollout_start``: the state the env's timed scan began from, with its solver warm start) with
+    ``start`` (``mjxcath.bench.rollout.start_of_env``: the state the env's timed scan began from, with its solver warm start) with
     ``actions`` (batch, steps, nu), the env's own, when given; else from the initial state with random
     controls. ``repeats`` timings, each followed by a call of ``between`` (e.g. another timing of the env) if given:
     the median, with every timing in ``times_s``."""
@@ -239,11 +206,11 @@ def run(args: BenchArgs) -> list[dict]:
         r = bench_env(args, b)
         env, start, actions, timed = r.pop("_env"), r.pop("_start"), r.pop("_actions"), r.pop("_timed")
         rows.append(r)
-        env_times = [1e-3 * r["ms_per_batched_step"] * args.steps]
+        env_times = r["times_s"]
 
         def time_env(times: list = env_times, timed=timed) -> None:
             if len(times) < args.repeats:
-                times.append(timed())
+                times.append(timed()[0])
 
         base = None
         if args.rollout_baseline:  # alternating: env, rollout, env, rollout, ...
@@ -253,11 +220,7 @@ def run(args: BenchArgs) -> list[dict]:
         while len(env_times) < args.repeats:
             time_env()
         t = float(np.median(env_times))
-        r.update(
-            control_steps_per_s=b * args.steps / t,
-            ms_per_batched_step=1e3 * t / args.steps,
-            times_s=env_times,
-        )
+        r.update(control_steps_per_s=b * args.steps / t, ms_per_batched_step=1e3 * t / args.steps)
         if base is not None:
             r["ratio"] = r["control_steps_per_s"] / base["control_steps_per_s"]
             rows.append(base)
