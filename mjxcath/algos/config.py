@@ -43,9 +43,10 @@ class LoopConfig:
     during training: evaluate the exported policy afterwards, e.g. several runs in one batch with
     ``mjxcath-eval``)."""
     eval_max_steps: int = 600
-    """Cap on the steps of an evaluation episode during training. A successful episode reaches the target in
-    ~100-300 steps; the cap keeps the evaluations of a policy that does not yet succeed (which would otherwise
-    run the env's full 2,000 steps, ~3 min of latency-bound stepping on a GPU) from dominating the run. The
+    """Cap on the steps of an evaluation episode during training. A successful episode of the recorded pixel
+    runs reaches the target in ~80 steps; the cap keeps the evaluations of a policy that does not yet succeed
+    (which would otherwise run the env's full 2,000 steps, minutes of latency-bound stepping on a GPU; see
+    docs/ALGORITHMS.md) from dominating the run. The
     reported numbers come from ``mjxcath-eval`` with the env's 2,000-step episodes; success within the cap is
     a lower bound of it."""
     checkpoint_every: int = 100_000
