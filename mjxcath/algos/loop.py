@@ -5,7 +5,9 @@ A learner (``mjxcath.algos.ddpg.Learner``, ``mjxcath.algos.ppo.Learner``) gives 
 (``Learner`` below): a pure ``init(rng) -> TrainState`` and ``train_chunk(ts, n) -> (ts, metrics)`` that runs
 ``n`` training iterations on device (``scan_chunk`` writes that loop once), the env steps one iteration takes,
 the env axes of its state for data parallelism, and its deterministic policy as the params of a
-``networks.PolicyNetwork`` (what evaluation runs and ``policy.npz`` holds).
+``networks.PolicyNetwork`` (what evaluation runs and ``policy.npz`` holds). A learner may also have
+``fresh_start(ts) -> ts``: what a new run adds to ``init`` on the host (demonstrations in replay, an actor from
+a policy file), called once before a run that does not resume.
 
 Boundaries are keyed on env steps: a log, eval or checkpoint boundary falls after the iteration whose env
 steps pass a multiple of ``log_every``, ``eval_every`` or ``checkpoint_every`` (``chunk_plan``). Every jitted
@@ -278,17 +280,20 @@ def train(
     started = time.monotonic()
     s = learner.steps_per_iteration
     ts = jax.jit(learner.init)(jax.random.PRNGKey(loop.seed))
+    ckpt = None
+    if run_dir is not None:
+        save_config(run_dir, learner.config, learner.name, loop)
+        ckpt = Checkpointer(run_dir, max_to_keep=loop.checkpoints_to_keep)
+    resuming = resume and ckpt is not None and ckpt.latest_step() is not None
+    if not resuming and hasattr(learner, "fresh_start"):  # optional: a new run's demos, initial actor, ...
+        ts = learner.fresh_start(ts)
     num_devices = sharding.resolve_num_devices(loop.num_devices)
     # data parallel: env axis split across devices, the rest replicated (None: the plain single-device path)
     ts, out_shardings = sharding.data_parallel(
         ts, num_devices, loop.num_envs, learner.data_parallel_axes, always=loop.mesh_always
     )
-    ckpt = None
-    if run_dir is not None:
-        save_config(run_dir, learner.config, learner.name, loop)
-        ckpt = Checkpointer(run_dir, max_to_keep=loop.checkpoints_to_keep)
-        if resume and ckpt.latest_step() is not None:
-            ts = ckpt.restore(ts)
+    if resuming:
+        ts = ckpt.restore(ts)
     # an init may share arrays between leaves (params and targets): a buffer of its own for each, so donation works
     ts = sharding.distinct_buffers(ts, out_shardings)
     jit_kw = {} if out_shardings is None else {"out_shardings": out_shardings}

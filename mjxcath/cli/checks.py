@@ -5,7 +5,8 @@ failure is a ``ValueError`` whose message names the option (``--env.phantom``, `
 * ``observation_shapes``: the observation shapes an env config gives, without building the env (pixel shapes
   from the config; the state vector's length from the MuJoCo model alone);
 * ``check_options``: every number of a config tree is finite, and the hyper-parameters the configs leave open
-  (learning rates, discounts, network sizes) are in range.
+  (learning rates, discounts, network sizes) are in range;
+* ``check_files``: the files a config names (``init_actor``, ``demos``) exist.
 """
 
 from __future__ import annotations
@@ -117,3 +118,14 @@ def check_options(config: Any, prefix: str = "") -> None:
             if last in ("cnn-channels", "cnn-kernels", "cnn-strides", "cnn-dense", "hidden", "state-hidden"):
                 if v < 1:
                     raise ValueError(f"{name} must hold sizes >= 1, got {value}")
+
+
+def check_files(config: Any, prefix: str = "") -> None:
+    """The policy file of ``init_actor`` and the demonstration files or folders of ``demos`` exist (fields a
+    learner's config may have)."""
+    actor = getattr(config, "init_actor", None)
+    if actor and not os.path.isfile(actor):
+        raise ValueError(f"{flag(prefix, 'init_actor')} {actor!r}: no such policy file (policy.npz)")
+    for path in getattr(config, "demos", ()) or ():
+        if not os.path.exists(path):
+            raise ValueError(f"{flag(prefix, 'demos')} {path!r}: no such demonstration file or folder")

@@ -255,6 +255,8 @@ def check(args: TrainArgs) -> None:
     checks.check_options(args.loop)
     checks.check_options(args.env, "env.")
     args.algo.check_loop(args.loop)
+    if not args.resume:  # a resumed run starts from its checkpoint, not from these files
+        checks.check_files(args.algo)
     name = os.path.basename(args.run_dir)
     if not args.resume and (not name or name in (".", "..") or (args.name and os.sep in args.name)):
         raise ValueError(

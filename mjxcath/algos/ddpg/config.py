@@ -80,6 +80,13 @@ class DDPGConfig:
     """Actor architecture (its encoder fields are replaced by the critic's when shared_encoder)."""
     critic_network: NetworkConfig = dataclasses.field(default_factory=lambda: NetworkConfig(layer_norm=True))
     """Critic architecture."""
+    init_actor: str | None = None
+    """A policy file (``policy.npz``, e.g. behaviour cloning's, ``scripts/train_bc.py``) the actor and its target
+    start from; its network must be ``actor_network``."""
+    demos: tuple[str, ...] = ()
+    """Demonstration files or folders (``mjxcath.algos.demos``: ``scripts/record_demos.py``, ``scripts/teleop.py
+    --record``) written into the replay buffer before the first env step (recorded on the same env: same
+    observations and rewards)."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -111,6 +118,11 @@ class DDPGConfig:
             raise ValueError(f"{owner}.gamma must be in [0, 1], got {self.gamma}")
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"{owner}.tau must be in [0, 1], got {self.tau}")
+        if self.init_actor and self.shared_encoder:
+            raise ValueError(
+                f"{owner}.init_actor starts the actor's own encoder; with shared_encoder the actor uses the "
+                "critic's: pass one of them"
+            )
 
     def updates(self, num_envs: int) -> int:
         """Gradient steps per training iteration of ``num_envs`` envs."""

@@ -26,7 +26,8 @@ import numpy as np
 import optax
 from flax import struct
 
-from mjxcath.algos import acting, augment, loop, replay
+from mjxcath.algos import acting, augment, demos, loop, replay
+from mjxcath.algos.bc import load_actor_params
 from mjxcath.algos.checkpoint import load_config, load_loop_config
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg.config import DDPGConfig
@@ -159,6 +160,25 @@ class Learner:
             iteration=jnp.zeros((), jnp.int32),
             updates=jnp.zeros((), jnp.int32),
         )
+
+    def fresh_start(self, ts: TrainState) -> TrainState:
+        """A new run's state after ``init``: the actor (and its target) from ``config.init_actor`` and the
+        demonstrations of ``config.demos`` in the replay buffer, when given (the loop calls this once, outside
+        jit; a resumed run has its checkpoint instead)."""
+        cfg = self.config
+        if cfg.init_actor:
+            actor = load_actor_params(
+                cfg.init_actor, self.policy_network, self.policy_output_size, ts.actor_params
+            )
+            ts = ts.replace(
+                actor_params=actor,
+                target_actor_params=jax.tree.map(jnp.copy, actor),
+                actor_opt_state=self.actor_opt.init(actor),
+            )
+        if cfg.demos:
+            rows = demos.buffer_rows(demos.load_demos(cfg.demos), self.env, self.codec, ts.buffer)
+            ts = ts.replace(buffer=jax.jit(replay.replay_insert)(ts.buffer, rows))
+        return ts
 
     # acting
     def explore_action(

@@ -64,6 +64,10 @@ class PPOConfig:
     (asymmetric actor-critic, with the env's ``obs_type="both"``) beside a policy on ``("pixels", "proprio")``."""
     init_noise_std: float = 1.0
     """Initial std of the pre-tanh Gaussian (softplus offset of the std logits at init)."""
+    init_actor: str | None = None
+    """A policy file (``policy.npz``, e.g. behaviour cloning's, ``scripts/train_bc.py``) the policy starts from:
+    its outputs give the Gaussian's mean, the std starts at ``init_noise_std``; its network must be
+    ``policy_network``. The file acts on raw observations, so this needs ``normalize_observations`` off."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -75,6 +79,11 @@ class PPOConfig:
         check_at_least(owner, "augment_shift", self.augment_shift, 0, "0 = no augmentation")
         if not self.reward_scaling > 0:
             raise ValueError(f"{owner}.reward_scaling must be > 0, got {self.reward_scaling}")
+        if self.init_actor and self.normalize_observations:
+            raise ValueError(
+                f"{owner}.init_actor: the policy file acts on raw observations and normalize_observations would "
+                "feed it normalised ones: pass --no-normalize-observations with --init-actor"
+            )
         if self.lr_schedule not in ("constant", "linear"):
             raise ValueError(f"{owner}.lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
         for name in ("discounting", "gae_lambda"):

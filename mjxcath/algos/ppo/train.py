@@ -29,6 +29,7 @@ from brax.training.agents.ppo import networks as brax_ppo_networks
 from flax import struct
 
 from mjxcath.algos import acting, augment, checkpoint, loop
+from mjxcath.algos.bc import load_actor_params
 from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.logging import ProgressFn
 from mjxcath.algos.networks import NetworkConfig
@@ -212,6 +213,17 @@ class Learner:
             iteration=jnp.zeros((), jnp.int32),
             reward_norm=init_reward_norm(self.num_envs) if self.config.reward_normalization else None,
         )
+
+    def fresh_start(self, ts: TrainState) -> TrainState:
+        """A new run's state after ``init``: the policy from ``config.init_actor`` when given (the loop calls this
+        once, outside jit; a resumed run has its checkpoint instead)."""
+        if not self.config.init_actor:
+            return ts
+        policy = load_actor_params(
+            self.config.init_actor, self.policy_network, self.policy_output_size, ts.params.policy
+        )
+        params = ts.params.replace(policy=policy)
+        return ts.replace(params=params, opt_state=self.optimizer.init(params))
 
     # acting
     def rollout(self, ts: TrainState, key: jax.Array) -> tuple[TrainState, Rollout]:

@@ -1,0 +1,187 @@
+"""A closed-loop scripted expert for the navigation env: centerline following with rotation.
+
+The expert reads the simulator (the head, the capsules of the wire's tip) and the phantom's centerlines; a learner
+never sees these. Each control step it decides, in this order:
+
+1. **Back out of a wrong branch.** If the head is more than ``enter`` (m) along another branch's centerline (the
+   phantom's other centerlines and its lumen's, e.g. the descending aorta) past
+   the point where that branch leaves the target's path, within ``wrong_branch_margin`` x its radius of it and
+   nearer to it than to the target's path, pull (``pull``) for ``retract_steps`` steps while turning (``spin``).
+2. **Turn while stuck.** If the head's arc length along the target's path has not grown by ``progress`` (m) for
+   ``stall_steps`` steps, push and turn at ``spin``: the pre-curved tip sweeps round until it finds the way on.
+3. **Otherwise aim the tip.** Push (``push``) and turn the tip's bend towards the target's centerline
+   ``look_ahead`` (m) ahead of the head: the rotation command is ``align_gain`` x the signed angle, about the tip's
+   axis, between the bend (head minus the capsule ``tip_link`` links back, perpendicular to that capsule's axis)
+   and the direction to the look-ahead point (perpendicular to the same axis), clipped to [-1, 1].
+
+``ScriptedExpert.act`` is pure and batched by ``jax.vmap`` like the env; the memory (best arc so far, steps
+stalled, retraction steps left) restarts whenever the env's previous step ended an episode (``state.done``).
+``mjxcath.algos.demos.record_expert`` runs it over a batch and keeps its episodes as demonstrations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjxcath.envs.base import State
+from mjxcath.envs.geodesic import GeodesicPath
+from mjxcath.envs.navigation import CatheterNavigation
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """The expert's gains and thresholds (lengths in metres, counts in control steps).
+
+    The defaults solve arch1 and arch2 from random initial rotations (tests/test_expert.py,
+    docs/RESULTS.md "Demonstrations and behaviour cloning")."""
+
+    push: float = 1.0
+    """Push command while advancing."""
+    pull: float = -0.5
+    """Push command while backing out of a wrong branch."""
+    spin: float = 0.9
+    """Rotation command while stuck or backing out."""
+    align_gain: float = 1.0
+    """Rotation command per radian of misalignment between the tip's bend and the way ahead."""
+    look_ahead: float = 0.015
+    """How far ahead of the head, along the target's centerline, the tip is aimed."""
+    progress: float = 0.002
+    """Arc-length gain that counts as progress."""
+    stall_steps: int = 10
+    """Steps without progress before turning on the spot."""
+    retract_steps: int = 10
+    """Steps of pulling once the head is found in a wrong branch."""
+    enter: float = 0.012
+    """How far past its departure point the head must be in another branch to count as in it."""
+    wrong_branch_margin: float = 1.2
+    """The head is in another branch if within this multiple of that branch's radius of its centerline."""
+    tip_link: int = 6
+    """The tip's bend is measured from the capsule this many links back from the head's."""
+
+    def __post_init__(self) -> None:
+        for name in ("look_ahead", "progress", "enter", "wrong_branch_margin"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ExpertConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("stall_steps", "retract_steps", "tip_link"):
+            if not getattr(self, name) >= 1:
+                raise ValueError(f"ExpertConfig.{name} must be an integer >= 1, got {getattr(self, name)}")
+        for name in ("push", "pull", "spin"):
+            if not -1.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"ExpertConfig.{name} must be in [-1, 1] (an action), got {getattr(self, name)}"
+                )
+
+
+@struct.dataclass
+class ExpertMemory:
+    """What the expert carries from step to step (one env's; add a batch axis for a batch)."""
+
+    best_arc: jax.Array
+    """Largest arc length along the target's path reached (m)."""
+    stalled: jax.Array
+    """Steps since the arc length last grew by ``progress``."""
+    retract: jax.Array
+    """Steps of pulling left."""
+
+
+class ScriptedExpert:
+    """The expert of the module docstring for one env (its phantom, target and wire)."""
+
+    def __init__(self, env: CatheterNavigation, config: ExpertConfig = ExpertConfig()) -> None:
+        if env._path is None:
+            raise ValueError(
+                f"the scripted expert follows the centerline to the target {env.target_name!r}, and phantom "
+                f"{env.scene.phantom.name!r} has none (it has centerlines for {sorted(env.scene.phantom.centerlines)})"
+            )
+        n_links = len(env.scene.catheter_geoms)
+        if config.tip_link >= n_links:
+            raise ValueError(
+                f"ExpertConfig.tip_link must be < the wire's {n_links} links, got {config.tip_link}"
+            )
+        self.env, self.config, self.path = env, config, env._path
+        cl = np.asarray(env.scene.phantom.centerlines[env.target_name], np.float64)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(cl[:, :3], axis=0), axis=1))])
+        keep = np.concatenate([[True], np.diff(arc) > 1e-9])
+        self._points = jnp.asarray(cl[keep, :3], jnp.float32)
+        self._arcs = jnp.asarray(arc[keep], jnp.float32)
+        # every other branch: its path, the arc length where it leaves the target's tube, its radius beyond that
+        self._branches: list[tuple[GeodesicPath, float, float]] = []
+        phantom = env.scene.phantom
+        others = list(phantom.centerlines.items()) + list((phantom.lumen or {}).items())
+        for name, other in others:
+            other = np.asarray(other, np.float64)
+            if name == env.target_name or len(other) < 2:
+                continue
+            lateral = np.array(
+                [float(self.path.project(jnp.asarray(p, jnp.float32))[1]) for p in other[:, :3]]
+            )
+            outside = lateral > other[:, 3]
+            if not outside.any():
+                continue  # runs inside the target's path all along
+            j = int(np.argmax(outside))
+            branch = GeodesicPath(other[:, :3], other[-1, :3])
+            depart = float(branch.project(jnp.asarray(other[j, :3], jnp.float32))[0])
+            self._branches.append((branch, depart, float(np.median(other[j:, 3]))))
+
+    def init(self) -> ExpertMemory:
+        """One env's memory at the start of an episode."""
+        return ExpertMemory(
+            best_arc=jnp.full((), -jnp.inf, jnp.float32),
+            stalled=jnp.zeros((), jnp.int32),
+            retract=jnp.zeros((), jnp.int32),
+        )
+
+    def _point_at(self, s: jax.Array) -> jax.Array:
+        i = jnp.clip(jnp.searchsorted(self._arcs, s) - 1, 0, self._points.shape[0] - 2)
+        t = jnp.clip((s - self._arcs[i]) / (self._arcs[i + 1] - self._arcs[i]), 0.0, 1.0)
+        return self._points[i] + t * (self._points[i + 1] - self._points[i])
+
+    def in_wrong_branch(self, head: jax.Array) -> jax.Array:
+        """bool: the head (3,) is inside another branch than the target's (module docstring, rule 1)."""
+        if not self._branches:
+            return jnp.zeros((), bool)
+        _, lateral_target = self.path.project(head)
+        flags = []
+        for branch, depart, radius in self._branches:
+            s, lateral = branch.project(head)
+            flags.append(
+                (s > depart + self.config.enter)
+                & (lateral < radius * self.config.wrong_branch_margin)
+                & (lateral < lateral_target)
+            )
+        return jnp.any(jnp.stack(flags))
+
+    def act(self, state: State, memory: ExpertMemory) -> tuple[jax.Array, ExpertMemory]:
+        """``(action (2,), memory)`` for one env's ``state``."""
+        c = self.config
+        memory = jax.tree.map(lambda fresh, m: jnp.where(state.done > 0, fresh, m), self.init(), memory)
+        ro = self.env.physics.readout(state.data)
+        head = ro.head
+        s, _ = self.path.project(head)
+        axis = ro.cath_axis[-c.tip_link]
+        bend = head - ro.cath_pos[-c.tip_link]
+        bend = bend - jnp.dot(bend, axis) * axis
+        ahead = self._point_at(s + c.look_ahead) - head
+        ahead = ahead - jnp.dot(ahead, axis) * axis
+        angle = jnp.arctan2(jnp.dot(axis, jnp.cross(bend, ahead)), jnp.dot(bend, ahead))
+
+        progress = s > memory.best_arc + c.progress
+        best = jnp.where(progress, s, memory.best_arc)
+        stalled = jnp.where(progress, 0, memory.stalled + 1)
+        wrong = self.in_wrong_branch(head)
+        retract = jnp.where(
+            wrong & (memory.retract == 0), c.retract_steps, jnp.maximum(memory.retract - 1, 0)
+        )
+        backing = retract > 0
+        best = jnp.where(backing, s, best)
+        stalled = jnp.where(backing, 0, stalled)
+        turning = backing | (stalled > c.stall_steps)
+        rotate = jnp.where(turning, c.spin, jnp.clip(c.align_gain * angle, -1.0, 1.0))
+        push = jnp.where(backing, c.pull, c.push)
+        action = jnp.stack([push, rotate]).astype(jnp.float32)
+        return action, ExpertMemory(best_arc=best, stalled=stalled.astype(jnp.int32), retract=retract)
