@@ -57,7 +57,7 @@ class ExpertConfig:
     retract_steps: int = 10
     """Steps of pulling once the head is found in a wrong branch."""
     enter: float = 0.012
-    """How far past its departure point the head must be in another branch to count as in it."""
+    """How far along another branch, outside the target's tube, the head must be to count as in it."""
     wrong_branch_margin: float = 1.2
     """The head is in another branch if within this multiple of that branch's radius of its centerline."""
     tip_link: int = 6
@@ -109,24 +109,32 @@ class ScriptedExpert:
         keep = np.concatenate([[True], np.diff(arc) > 1e-9])
         self._points = jnp.asarray(cl[keep, :3], jnp.float32)
         self._arcs = jnp.asarray(arc[keep], jnp.float32)
-        # every other branch: its path, the arc length where it leaves the target's tube, its radius beyond that
-        self._branches: list[tuple[GeodesicPath, float, float]] = []
+        # every other branch: its path, and along it (at its vertices' arc lengths) its radius and how far each
+        # vertex lies from the nearest vertex inside the target's tube (0 for those inside)
+        self._branches: list[tuple[GeodesicPath, jax.Array, jax.Array, jax.Array]] = []
         phantom = env.scene.phantom
         others = list(phantom.centerlines.items()) + list((phantom.lumen or {}).items())
         for name, other in others:
             other = np.asarray(other, np.float64)
             if name == env.target_name or len(other) < 2:
                 continue
+            arcs = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(other[:, :3], axis=0), axis=1))])
+            kept = np.concatenate([[True], np.diff(arcs) > 1e-9])
+            other, arcs = other[kept], arcs[kept]
             lateral = np.array(
                 [float(self.path.project(jnp.asarray(p, jnp.float32))[1]) for p in other[:, :3]]
             )
-            outside = lateral > other[:, 3]
-            if not outside.any():
+            inside = lateral <= other[:, 3]
+            if inside.all():
                 continue  # runs inside the target's path all along
-            j = int(np.argmax(outside))
+            depth = (
+                np.min(np.abs(arcs[:, None] - arcs[inside][None, :]), axis=1)
+                if inside.any()
+                else np.full(len(arcs), np.inf)
+            )
             branch = GeodesicPath(other[:, :3], other[-1, :3])
-            depart = float(branch.project(jnp.asarray(other[j, :3], jnp.float32))[0])
-            self._branches.append((branch, depart, float(np.median(other[j:, 3]))))
+            f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+            self._branches.append((branch, f32(arcs), f32(depth), f32(other[:, 3])))
 
     def init(self) -> ExpertMemory:
         """One env's memory at the start of an episode."""
@@ -147,11 +155,11 @@ class ScriptedExpert:
             return jnp.zeros((), bool)
         _, lateral_target = self.path.project(head)
         flags = []
-        for branch, depart, radius in self._branches:
+        for branch, arcs, depth, radius in self._branches:
             s, lateral = branch.project(head)
             flags.append(
-                (s > depart + self.config.enter)
-                & (lateral < radius * self.config.wrong_branch_margin)
+                (jnp.interp(s, arcs, depth) > self.config.enter)
+                & (lateral < jnp.interp(s, arcs, radius) * self.config.wrong_branch_margin)
                 & (lateral < lateral_target)
             )
         return jnp.any(jnp.stack(flags))
