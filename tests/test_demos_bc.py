@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
 
 import jax
@@ -196,6 +197,20 @@ def test_a_ddpg_run_starts_from_demonstrations_and_a_cloned_actor(arch1, recorde
         np.testing.assert_array_equal(b, c)
     with pytest.raises(ValueError, match="init_actor starts the actor's own encoder"):
         DDPGConfig(init_actor=policy, shared_encoder=True)
+    # PPO: the clone's outputs are the Gaussian's mean, the scale's outputs stay as a fresh policy's
+    from mjxcath.algos import ppo
+
+    pcfg = ppo.PPOConfig(
+        policy_network=net, init_actor=policy, normalize_observations=False, num_minibatches=1
+    )
+    plearner = ppo.Learner.create(arch1, pcfg, ENVS)
+    pfresh = plearner.init(jax.random.PRNGKey(0))
+    pts = plearner.fresh_start(pfresh)
+    head, fresh_head = pts.params.policy["params"]["head"], pfresh.params.policy["params"]["head"]
+    np.testing.assert_array_equal(head["kernel"][:, :2], params["params"]["head"]["kernel"])
+    np.testing.assert_array_equal(head["bias"][2:], fresh_head["bias"][2:])
+    np.testing.assert_array_equal(pts.params.policy["params"]["torso"]["dense_0"]["kernel"],
+                                  params["params"]["torso"]["dense_0"]["kernel"])  # fmt: skip
 
 
 def test_ppo_init_actor_needs_raw_observations() -> None:
@@ -206,7 +221,7 @@ def test_ppo_init_actor_needs_raw_observations() -> None:
     assert PPOConfig(init_actor="policy.npz", normalize_observations=False).init_actor == "policy.npz"
 
 
-def test_train_refuses_missing_demonstration_and_actor_files(tmp_path, capsys) -> None:
+def test_train_refuses_missing_demonstration_and_actor_files(tmp_path) -> None:
     from mjxcath.cli import train
 
     for flags, what in (
@@ -214,9 +229,8 @@ def test_train_refuses_missing_demonstration_and_actor_files(tmp_path, capsys) -
         (["--demos", str(tmp_path / "none")], "--demos .*no such demonstration file or folder"),
     ):
         with pytest.raises(SystemExit) as exc:
-            train.main(["ddpg", *flags, "--runs-dir", str(tmp_path)])
-        assert exc.value.code == 2
-        assert re.search(what, capsys.readouterr().err)
+            train.main(["ddpg", "--num-envs", "2", *flags, "--runs-dir", str(tmp_path)])
+        assert re.search(what, str(exc.value.code))
     assert not any(tmp_path.iterdir())
 
 
@@ -253,3 +267,7 @@ def test_record_clone_and_train_from_the_command_line(tmp_path, capsys) -> None:
     assert train.main(argv) == 0
     saved = json.load(open(tmp_path / "r" / "config.json"))["config"]
     assert saved["demos"] == [demo] and saved["init_actor"] == f"{out}/policy.npz"
+    # a resume starts from its checkpoint: the files it started from are not needed again
+    os.remove(demo)
+    os.remove(f"{out}/policy.npz")
+    assert train.main(["--resume", str(tmp_path / "r"), "--total-steps", "80", "--no-progress-bar"]) == 0
