@@ -2,8 +2,12 @@
 
 import os
 
-# Deep chains under impl="jax" blow up XLA-CPU compile times without this (set before jax is imported).
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+# Deep chains under impl="jax" blow up XLA-CPU compile times without the first flag (set before jax is imported).
+# The second compiles without LLVM's optimisations: the suite compiles hundreds of small programs and runs each
+# for a few steps, and compiling them is most of its time (a cold-cache run of tests/test_env_options.py: 55 s
+# optimised, 28 s not). Results agree to float32 rounding; the tests that compare runs bit for bit compare runs
+# compiled alike.
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
@@ -33,6 +37,7 @@ _LONGEST_FIRST = (
     "test_parity.py",  # ~35 s
     "test_algos_common.py",  # ~35 s
     "test_reliability_eval.py",  # ~32 s
+    "test_demos_bc.py",  # ~32 s
     "test_render.py",  # ~31 s
     "test_loop.py",  # ~28 s
     "test_evaluate.py",  # ~26 s

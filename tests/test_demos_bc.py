@@ -66,23 +66,24 @@ def test_the_expert_backs_out_of_wrong_branches_and_turns_when_stuck() -> None:
     env = mjxcath.make("navigate", phantom="arch2", obs_type="state", impl="c", num_envs=1)
     expert = ScriptedExpert(env)
     lumen, lines = env.scene.phantom.lumen, env.scene.phantom.centerlines
-    assert not expert.in_wrong_branch(jnp.asarray(lines["bca"][-5, :3], jnp.float32))
-    assert not expert.in_wrong_branch(jnp.asarray(lines["bca"][3, :3], jnp.float32))  # the shared root
-    assert expert.in_wrong_branch(jnp.asarray(lines["lcca"][-5, :3], jnp.float32))
-    assert expert.in_wrong_branch(jnp.asarray(lumen["aorta"][-5, :3], jnp.float32))  # the descending aorta
-    state = env.reset(jax.random.PRNGKey(0))
+    wrong, act = jax.jit(expert.in_wrong_branch), jax.jit(expert.act)
+    assert not wrong(jnp.asarray(lines["bca"][-5, :3], jnp.float32))
+    assert not wrong(jnp.asarray(lines["bca"][3, :3], jnp.float32))  # the shared root
+    assert wrong(jnp.asarray(lines["lcca"][-5, :3], jnp.float32))
+    assert wrong(jnp.asarray(lumen["aorta"][-5, :3], jnp.float32))  # the descending aorta
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     c = expert.config
-    _, m = expert.act(state, expert.init())
+    _, m = act(state, expert.init())
     assert int(m.stalled) == 0 and int(m.retract) == 0  # first step: progress from -inf
     stuck = m.replace(stalled=jnp.asarray(c.stall_steps, jnp.int32), best_arc=m.best_arc + 1.0)
-    action, m2 = expert.act(state, stuck)
+    action, m2 = act(state, stuck)
     np.testing.assert_allclose(action, [c.push, c.spin], atol=1e-6)
     assert int(m2.stalled) == c.stall_steps + 1
-    action, m3 = expert.act(state, m.replace(retract=jnp.asarray(4, jnp.int32)))
+    action, m3 = act(state, m.replace(retract=jnp.asarray(4, jnp.int32)))
     np.testing.assert_allclose(action, [c.pull, c.spin], atol=1e-6)
     assert int(m3.retract) == 3
     # a state that ends an episode (an auto-reset one) starts the memory again
-    _, m4 = expert.act(state.replace(done=jnp.ones(())), stuck)
+    _, m4 = act(state.replace(done=jnp.ones(())), stuck)
     assert int(m4.stalled) == 0
     with pytest.raises(ValueError, match="tip_link must be an integer >= 1"):
         ExpertConfig(tip_link=0)

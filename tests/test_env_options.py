@@ -121,6 +121,7 @@ def test_shaping_is_potential_based_and_eq1_is_reported():
         np.testing.assert_allclose(
             np.asarray(s.reward),
             np.asarray(s.metrics["reward/eq1"]) + np.asarray(s.metrics["reward/shaping"]),
+            rtol=1e-6,  # a float32 sum, as XLA orders it
         )
         dist = np.linalg.norm(np.asarray(s.info["final_head"]) - np.asarray(env.target_pos), axis=-1)
         np.testing.assert_allclose(np.asarray(s.metrics["reward/eq1"]), -dist, rtol=1e-5)

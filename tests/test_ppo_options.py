@@ -78,7 +78,8 @@ def test_reward_normalization_in_the_rollout_and_value_in_reward_units() -> None
         state, scaled = ppo.update_reward_norm(state, s.reward, s.done, cfg.discounting)
         np.testing.assert_allclose(np.asarray(data.reward[t]), 0.5 * np.asarray(scaled), rtol=1e-5)
     assert data.reward.shape == (cfg.unroll_length, 4)
-    assert leaves_equal(state, ts2.reward_norm)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(ts2.reward_norm), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6)  # the jitted scan and this replay, to float32 rounding
     obs = ts2.env_state.obs
     v = learner.nets.value_network.apply(ts2.normalizer, ts2.params.value, obs)
     np.testing.assert_allclose(

@@ -121,9 +121,7 @@ class ScriptedExpert:
             arcs = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(other[:, :3], axis=0), axis=1))])
             kept = np.concatenate([[True], np.diff(arcs) > 1e-9])
             other, arcs = other[kept], arcs[kept]
-            lateral = np.array(
-                [float(self.path.project(jnp.asarray(p, jnp.float32))[1]) for p in other[:, :3]]
-            )
+            lateral = np.asarray(jax.vmap(self.path.project)(jnp.asarray(other[:, :3], jnp.float32))[1])
             inside = lateral <= other[:, 3]
             if inside.all():
                 continue  # runs inside the target's path all along
