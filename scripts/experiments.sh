@@ -52,7 +52,9 @@ ladder)
   # docs/RESULTS.md "The learning ladder": pixel runs side by side on one GPU, each allocating as it goes. RUNGS
   # lists NAME or NAME:SEED (run folder NAME, or NAME_sSEED), NAME one of ddpg_pixels_PHANTOM (DDPG from pixels +
   # proprioception, 256 envs), ddpg_asym_PHANTOM (the same with the critic on the state + proprioception),
-  # ppo_pixels_PHANTOM (PPO, 1024 envs) and main (the README's main job: `mjxcath-train --num-envs 1024`, the
+  # ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started from the scripted
+  # expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and behaviour
+  # cloning") and main (the README's main job: `mjxcath-train --num-envs 1024`, the
   # built-in defaults). Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
   # the same resets (the asymmetric actor needs only the pixels env).
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -82,6 +84,18 @@ ladder)
         --critic-network.obs-keys state proprio --actor-network.obs-keys pixels proprio &
       ;;
     ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" & ;;
+    ddpg_demos_*)
+      # the scripted expert's demonstrations (recorded once per phantom), behaviour cloning on them, then DDPG
+      # from pixels started from both: its actor from the clone, its replay from the demonstrations
+      demo="$RUNS/demos/$phantom.npz" clone="$RUNS/bc_$phantom"
+      (
+        [ -f "$demo" ] || python scripts/record_demos.py --env.phantom "$phantom" --num-envs 256 --num-steps 600 \
+          --out "$demo" > "$RUNS/demos_$phantom.log" 2>&1
+        [ -f "$clone/policy.npz" ] || python scripts/train_bc.py "$demo" --out "$clone" > "$clone.log" 2>&1
+        rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --warmup-steps 0 --init-actor "$clone/policy.npz" \
+          --demos "$demo"
+      ) &
+      ;;
     ppo_pixels_*)
       rung "$name" "$seed" ppo --env.phantom "$phantom" --num-envs 1024 --total-steps 3000000 --eval-every 500000 \
         --eval-episodes 20 --eval-max-steps 600 &
