@@ -272,3 +272,32 @@ def test_record_clone_and_train_from_the_command_line(tmp_path, capsys) -> None:
     os.remove(demo)
     os.remove(f"{out}/policy.npz")
     assert train.main(["--resume", str(tmp_path / "r"), "--total-steps", "80", "--no-progress-bar"]) == 0
+
+
+def test_pixel_demonstrations_are_kept_as_render_states_and_fit_either_replay() -> None:
+    from helpers import tiny_env
+
+    env = tiny_env(obs_type="pixels", image_size=32, num_envs=2)
+    expert = ScriptedExpert(env, ExpertConfig(tip_link=3))
+    rows = demos.record_expert(env, expert.act, expert.init(), jax.random.PRNGKey(0), 2, 4, noise_std=0.5)
+    meta = {"env": dataclasses.asdict(env.config), "stored_obs": demos.RENDER_STATE}
+    assert rows.obs.dtype == np.float16 and rows.obs.shape[:2] == (4, 2)  # render states, not images
+    assert not np.array_equal(rows.action, rows.extras["expert_action"])  # the noise is in the applied action
+    net = NetworkConfig(cnn_channels=(4,), cnn_kernels=(3,), cnn_strides=(2,), cnn_dense=8, hidden=(8,))
+    small = DDPGConfig(replay_size=64, actor_network=net, critic_network=net)
+    compact = Learner.create(env, small, 2)
+    got = demos.buffer_rows([(rows, meta)], env, compact.codec, compact.init(jax.random.PRNGKey(0)).buffer)
+    np.testing.assert_array_equal(got.obs, rows.obs)
+    plain = Learner.create(env, dataclasses.replace(small, replay_compact_pixels=False), 2)
+    images = demos.buffer_rows([(rows, meta)], env, plain.codec, plain.init(jax.random.PRNGKey(0)).buffer)
+    assert images.obs.shape == (4, 2, 32, 32, 1) and images.obs.dtype == np.uint8
+    np.testing.assert_array_equal(images.obs[1, 0], env.render_from_state(jnp.asarray(rows.obs[1, 0])))
+    # a recording of images (a keyboard session's) cannot go into a replay of render states
+    as_images = demos.rendered(rows, meta, env.render_from_state)
+    with pytest.raises(ValueError, match="stores render states .* and a demonstration stores images"):
+        demos.buffer_rows(
+            [(as_images, {"env": meta["env"]})],
+            env,
+            compact.codec,
+            compact.init(jax.random.PRNGKey(0)).buffer,
+        )
