@@ -58,7 +58,7 @@ ladder)
   # built-in defaults). Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
   # the same resets (the asymmetric actor needs only the pixels env).
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
-  mkdir -p "$RUNS"
+  mkdir -p "$RUNS/demos"
   ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000
     --warmup-steps 5000 --learning-starts 5000 --eval-every 50000 --eval-episodes 20 --eval-max-steps 600)
   rung() {
@@ -89,9 +89,11 @@ ladder)
       # from pixels started from both: its actor from the clone, its replay from the demonstrations
       demo="$RUNS/demos/$phantom.npz" clone="$RUNS/bc_$phantom"
       (
+        exec 9> "$RUNS/demos_$phantom.lock" && flock 9  # one recording and one clone per phantom, however many seeds
         [ -f "$demo" ] || python scripts/record_demos.py --env.phantom "$phantom" --num-envs 256 --num-steps 600 \
           --out "$demo" > "$RUNS/demos_$phantom.log" 2>&1
         [ -f "$clone/policy.npz" ] || python scripts/train_bc.py "$demo" --out "$clone" > "$clone.log" 2>&1
+        flock -u 9
         rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --warmup-steps 0 --init-actor "$clone/policy.npz" \
           --demos "$demo"
       ) &

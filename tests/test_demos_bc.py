@@ -140,6 +140,12 @@ def test_demonstrations_refuse_another_task_and_a_too_small_buffer(arch1, record
         demos.buffer_rows(other, arch1, learner.codec, ts.buffer)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         demos.load_demos([path + ".missing"])
+    # a target left at None is the phantom's first: the same task as naming it
+    named = [(d, {**m, "env": {**m["env"], "target": "bca"}}) for d, m in loaded]
+    assert demos.buffer_rows(named, arch1, learner.codec, ts.buffer).done.shape == (STEPS, ENVS)
+    ends = [(d, {**m, "env": {**m["env"], "divergence": "terminate"}}) for d, m in loaded]
+    with pytest.raises(ValueError, match="divergence: recorded 'terminate', this env 'truncate'"):
+        demos.buffer_rows(ends, arch1, learner.codec, ts.buffer)
 
 
 def test_behaviour_cloning_fits_and_starts_ddpg_and_ppo(tmp_path) -> None:
@@ -165,6 +171,10 @@ def test_behaviour_cloning_fits_and_starts_ddpg_and_ppo(tmp_path) -> None:
     np.testing.assert_array_equal(head4["kernel"][:, :2], head["kernel"])
     np.testing.assert_array_equal(head4["kernel"][:, 2:], fresh_head["kernel"][:, 2:])
     np.testing.assert_array_equal(head4["bias"][2:], fresh_head["bias"][2:])
+    # a wider file (PPO's mean and scale) into a deterministic actor: its action outputs
+    path4 = export_policy(str(tmp_path / "ppo"), net, loaded4, 2, jax.ShapeDtypeStruct((3,), jnp.float32), 4)
+    back = bc.load_actor_params(path4, net, 2, fresh)
+    np.testing.assert_array_equal(back["params"]["head"]["kernel"], head["kernel"])
     other = NetworkConfig(hidden=(16,))
     with pytest.raises(PolicyFileError, match=r"network differs .*hidden: file \[32\], run \(16,\)"):
         bc.load_actor_params(
@@ -209,6 +219,7 @@ def test_a_ddpg_run_starts_from_demonstrations_and_a_cloned_actor(arch1, recorde
     pts = plearner.fresh_start(pfresh)
     head, fresh_head = pts.params.policy["params"]["head"], pfresh.params.policy["params"]["head"]
     np.testing.assert_array_equal(head["kernel"][:, :2], params["params"]["head"]["kernel"])
+    np.testing.assert_array_equal(head["bias"][:2], params["params"]["head"]["bias"])
     np.testing.assert_array_equal(head["bias"][2:], fresh_head["bias"][2:])
     np.testing.assert_array_equal(pts.params.policy["params"]["torso"]["dense_0"]["kernel"],
                                   params["params"]["torso"]["dense_0"]["kernel"])  # fmt: skip
@@ -222,17 +233,34 @@ def test_ppo_init_actor_needs_raw_observations() -> None:
     assert PPOConfig(init_actor="policy.npz", normalize_observations=False).init_actor == "policy.npz"
 
 
-def test_train_refuses_missing_demonstration_and_actor_files(tmp_path) -> None:
+def test_train_refuses_missing_demonstration_and_actor_files(tmp_path, recorded) -> None:
     from mjxcath.cli import train
+
+    rows, path = recorded
+    other = str(tmp_path / "other.npz")
+    meta = demos.read_meta(path)
+    demos.save_demo(other, rows, {**meta, "env": {**meta["env"], "phantom": "arch2"}})
+    runs = tmp_path / "runs"
+    state = ["ddpg", "--env.obs-type", "state", "--num-envs", "2", "--runs-dir", str(runs)]
+    with pytest.raises(SystemExit, match="--demos: the demonstration was recorded on another task .phantom"):
+        train.main([*state, "--demos", other])
+    with pytest.raises(SystemExit, match="--init-actor .*hidden: file"):
+        net = NetworkConfig(hidden=(8,))
+        p = PolicyNetwork(net, 2).init(jax.random.PRNGKey(0), dummy_obs((rows.obs.shape[-1],)))
+        policy = export_policy(
+            str(tmp_path / "p"), net, p, 2, jax.ShapeDtypeStruct(rows.obs.shape[2:], jnp.float32)
+        )
+        train.main([*state, "--init-actor", policy])
+    assert not runs.exists()  # refused before anything was written
 
     for flags, what in (
         (["--init-actor", str(tmp_path / "none.npz")], "--init-actor .*no such policy file"),
         (["--demos", str(tmp_path / "none")], "--demos .*no such demonstration file or folder"),
     ):
         with pytest.raises(SystemExit) as exc:
-            train.main(["ddpg", "--num-envs", "2", *flags, "--runs-dir", str(tmp_path)])
+            train.main([*state, *flags])
         assert re.search(what, str(exc.value.code))
-    assert not any(tmp_path.iterdir())
+    assert not runs.exists()
 
 
 @pytest.mark.slow

@@ -136,19 +136,26 @@ def fit(
     return params, history
 
 
-def load_actor_params(path: str, network: NetworkConfig, output_size: int, fresh: PyTree) -> PyTree:
-    """The params of the policy file ``path`` shaped as ``fresh`` (a learner's newly initialised
-    ``PolicyNetwork(network, output_size)`` params): same architecture required; a file with fewer outputs
-    (a deterministic actor, for PPO's mean-and-scale policy) fills the first outputs of the head and keeps the
-    fresh rest (PPO's scale starts where a fresh policy's does)."""
-    meta, flat = read_policy(path)
-    theirs = meta["network"]
-    differ = [
+def network_differences(meta: dict[str, Any], network: NetworkConfig) -> list[str]:
+    """``"field: file X, run Y"`` for each ``NetworkConfig`` field where a policy file's network (its ``meta``)
+    computes otherwise than ``network`` (the initialisation fields aside)."""
+    theirs = meta.get("network", {})
+    return [
         f"{f.name}: file {theirs.get(f.name)}, run {getattr(network, f.name)}"
         for f in dataclasses.fields(NetworkConfig)
         if f.name not in ("init", "head_init_scale")  # how a network starts, not what it computes
         and _norm(theirs.get(f.name)) != _norm(getattr(network, f.name))
     ]
+
+
+def load_actor_params(path: str, network: NetworkConfig, output_size: int, fresh: PyTree) -> PyTree:
+    """The params of the policy file ``path`` shaped as ``fresh`` (a learner's newly initialised
+    ``PolicyNetwork(network, output_size)`` params): same architecture required; a file with fewer outputs
+    (a deterministic actor, for PPO's mean-and-scale policy) fills the first outputs of the head and keeps the
+    fresh rest (PPO's scale starts where a fresh policy's does); a file with more (PPO's, for DDPG's actor) gives
+    its action outputs."""
+    meta, flat = read_policy(path)
+    differ = network_differences(meta, network)
     if differ:
         raise PolicyFileError(
             f"{path}: its network differs from the one it should start ({'; '.join(differ)})"
@@ -158,7 +165,7 @@ def load_actor_params(path: str, network: NetworkConfig, output_size: int, fresh
     ours = fresh.get("params", fresh)
     flat_ours = jax.tree_util.tree_flatten_with_path(ours)[0]
     by_path = {jax.tree_util.keystr(p): v for p, v in jax.tree_util.tree_flatten_with_path(loaded)[0]}
-    theirs_out = int(meta["output_size"])
+    theirs_out, action_size = int(meta["output_size"]), int(meta["action_size"])
     leaves = []
     for p, fresh_leaf in flat_ours:
         key = jax.tree_util.keystr(p)
@@ -168,9 +175,12 @@ def load_actor_params(path: str, network: NetworkConfig, output_size: int, fresh
         shape = np.shape(fresh_leaf)
         if leaf.shape != shape:
             head = len(shape) >= 1 and shape[-1] == output_size and leaf.shape[:-1] == shape[:-1]
-            if not (head and theirs_out < output_size and leaf.shape[-1] == theirs_out):
+            if not (head and leaf.shape[-1] == theirs_out and theirs_out >= action_size):
                 raise PolicyFileError(f"{path}: parameter {key} has shape {leaf.shape}, the run's {shape}")
-            leaf = np.concatenate([leaf, np.asarray(fresh_leaf)[..., theirs_out:]], axis=-1)
+            if theirs_out < output_size:  # the file's actions, the fresh rest (PPO's scale)
+                leaf = np.concatenate([leaf, np.asarray(fresh_leaf)[..., theirs_out:]], axis=-1)
+            else:  # a wider file (PPO's mean and scale) into a deterministic actor: its action outputs
+                leaf = leaf[..., :output_size]
         leaves.append(jnp.asarray(leaf, np.asarray(fresh_leaf).dtype))
     extra = set(by_path) - {jax.tree_util.keystr(p) for p, _ in flat_ours}
     if extra:

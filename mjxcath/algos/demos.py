@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
+import zipfile
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -39,6 +41,8 @@ from mjxcath.envs.base import Env, State
 FIELDS = ("obs", "action", "reward", "done", "terminated", "next_obs")
 #: ``meta["stored_obs"]`` of a demonstration whose pixels are stored as render states.
 RENDER_STATE = "render_state"
+#: Steps rendered at once when a demonstration's render states become images.
+RENDER_CHUNK = 4096
 
 
 def stack_steps(steps: Sequence[dict[str, Any]]) -> Transition:
@@ -65,7 +69,7 @@ def stack_steps(steps: Sequence[dict[str, Any]]) -> Transition:
 
 
 def save_demo(path: str | os.PathLike, demo: Transition, meta: dict[str, Any] | None = None) -> str:
-    """Write ``demo`` (leaves ``(T, 1, ...)``) and ``meta`` to ``path`` (``.npz``); returns the path."""
+    """Write ``demo`` (leaves ``(T, E, ...)``) and ``meta`` to ``path`` (``.npz``), atomically; returns the path."""
     arrays: dict[str, np.ndarray] = {}
     for name in (*FIELDS, "extras"):
         value = getattr(demo, name)
@@ -74,10 +78,16 @@ def save_demo(path: str | os.PathLike, demo: Transition, meta: dict[str, Any] | 
         else:
             arrays[name] = np.asarray(value)
     path = os.fspath(path)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, meta=np.asarray(json.dumps(meta or {})), **arrays)
-    os.replace(tmp, path)  # whole or not at all
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".", suffix=".tmp.npz", dir=folder)  # a writer of its own
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, meta=np.asarray(json.dumps(meta or {})), **arrays)
+        os.replace(tmp, path)  # whole or not at all
+    except BaseException:
+        os.unlink(tmp)
+        raise
     return path
 
 
@@ -98,12 +108,18 @@ def load_demo(path: str | os.PathLike) -> tuple[Transition, dict[str, Any]]:
     return Transition(**parts), meta
 
 
-def load_demos(paths: Sequence[str | os.PathLike]) -> list[tuple[Transition, dict[str, Any]]]:
-    """Every demonstration file in ``paths`` (files, or folders whose ``*.npz`` files are taken in name order)."""
+def demo_files(paths: Sequence[str | os.PathLike]) -> list[str]:
+    """The demonstration files of ``paths``: files, or folders whose ``*.npz`` files are taken in name order
+    (unfinished writes, ``.*.tmp.npz``, left out). A path that does not exist, or a folder without one, is a
+    ``FileNotFoundError``."""
+    if not paths:
+        raise FileNotFoundError("no demonstration file or folder given")
     files: list[str] = []
     for p in map(os.fspath, paths):
         if os.path.isdir(p):
-            found = sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz"))
+            found = sorted(
+                os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz") and not f.endswith(".tmp.npz")
+            )
             if not found:
                 raise FileNotFoundError(f"no demonstration files (*.npz) in folder {p}")
             files += found
@@ -111,7 +127,23 @@ def load_demos(paths: Sequence[str | os.PathLike]) -> list[tuple[Transition, dic
             files.append(p)
         else:
             raise FileNotFoundError(f"demonstration file or folder {p} does not exist")
-    return [load_demo(f) for f in files]
+    return files
+
+
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """The ``meta`` of a demonstration file, without reading its arrays."""
+    try:
+        with np.load(os.fspath(path)) as f:
+            if "meta" not in f.files or "action" not in f.files:
+                raise ValueError(f"{path} is not a demonstration file (no meta or action)")
+            return json.loads(str(f["meta"]))
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path} is not a readable demonstration file: {exc}") from None
+
+
+def load_demos(paths: Sequence[str | os.PathLike]) -> list[tuple[Transition, dict[str, Any]]]:
+    """Every demonstration of ``paths`` (``demo_files``), with its meta."""
+    return [load_demo(f) for f in demo_files(paths)]
 
 
 def columns(demo: Transition) -> list[Transition]:
@@ -152,7 +184,8 @@ def replay_rows(demos: Sequence[Transition], num_envs: int) -> Transition:
 
 
 #: ``NavConfig`` fields that must agree between a demonstration's env and a learner's: they fix what the
-#: observations show and what the rewards pay.
+#: observations show, what the rewards pay and which steps terminate. (The episode caps may differ: a cap only
+#: moves where a truncation falls, and truncated steps bootstrap.)
 SAME_TASK = (
     "phantom",
     "target",
@@ -166,19 +199,27 @@ SAME_TASK = (
     "delta",
     "shaping",
     "shaping_gamma",
+    "divergence",
 )
 
 
 def check_same_task(meta: dict[str, Any], env: Env, where: str = "demonstration") -> None:
     """``ValueError`` naming the fields where ``meta["env"]`` (the env a demonstration was recorded on) and a
-    navigation ``env``'s config differ in ``SAME_TASK`` (envs without a ``NavConfig`` are not checked)."""
+    navigation ``env``'s config differ in ``SAME_TASK`` (envs without a ``NavConfig`` are not checked; a target
+    left at None is the phantom's first)."""
     config, recorded = getattr(env, "config", None), meta.get("env")
     if config is None or not isinstance(recorded, dict):
         return
+    default_target = getattr(env, "target_name", None)
+
+    def value(cfg: Any, k: str) -> Any:
+        v = cfg.get(k) if isinstance(cfg, dict) else getattr(cfg, k)
+        return default_target if k == "target" and v is None else _plain(v)
+
     differ = [
         f"{k}: recorded {recorded[k]!r}, this env {getattr(config, k)!r}"
         for k in SAME_TASK
-        if k in recorded and hasattr(config, k) and _plain(recorded[k]) != _plain(getattr(config, k))
+        if k in recorded and hasattr(config, k) and value(recorded, k) != value(config, k)
     ]
     if differ:
         raise ValueError(f"the {where} was recorded on another task ({'; '.join(differ)})")
@@ -250,7 +291,13 @@ def observations(demo_obs: Any, meta: dict[str, Any], render_fn: Any, pixels_key
     if meta.get("stored_obs") != RENDER_STATE:
         return demo_obs
     codec = ObsCodec(compact=True, render_fn=render_fn, pixels_key=pixels_key)
-    return jax.device_get(codec.decode(demo_obs, batch_ndim=1))
+    decode = jax.jit(lambda o: codec.decode(o, batch_ndim=1))
+    n = jax.tree.leaves(demo_obs)[0].shape[0]
+    chunks = [  # a few thousand images at a time: the whole recording at once would not fit a GPU
+        jax.device_get(decode(jax.tree.map(lambda x, i=i: x[i : i + RENDER_CHUNK], demo_obs)))
+        for i in range(0, n, RENDER_CHUNK)
+    ]
+    return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *chunks)
 
 
 def rendered(

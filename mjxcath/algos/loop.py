@@ -104,6 +104,10 @@ class Learner(Protocol):
 # On device: a chunk of iterations
 
 
+class StartError(ValueError):
+    """A new run cannot start from what its config names (``fresh_start``: demonstrations, an initial actor)."""
+
+
 def trace_once(fn: Callable[..., Any], *args: Any) -> tuple[Callable[..., Any], Any]:
     """``(apply, out_shapes)``: ``fn(*args)`` traced once to a jaxpr. ``apply(*args)`` evaluates that jaxpr, so
     code that needs both the output shapes of a computation (e.g. the zeros of a ``lax.cond``'s other branch, a

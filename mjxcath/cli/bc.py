@@ -45,6 +45,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = tyro.cli(BCArgs, args=argv)
         checks.check_options(args.bc, "bc.")
+        if not args.demos:
+            raise ValueError(
+                "name the demonstration files or folders to fit (scripts/record_demos.py writes them)"
+            )
         for path in args.demos:
             if not os.path.exists(path):
                 raise ValueError(f"{path!r}: no such demonstration file or folder")
@@ -60,7 +64,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from mjxcath.algos.export import export_policy
     from mjxcath.envs import CatheterNavigation, NavConfig
 
-    loaded = demos.load_demos(args.demos)
+    try:
+        loaded = demos.load_demos(args.demos)
+    except (OSError, ValueError) as exc:
+        print(f"train_bc: {exc}", file=sys.stderr)
+        return 2
     recorded = [m.get("env") for _, m in loaded]
     if not isinstance(recorded[0], dict):
         print("train_bc: the demonstrations do not record their env (meta['env'])", file=sys.stderr)

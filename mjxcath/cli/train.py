@@ -267,6 +267,39 @@ def check(args: TrainArgs) -> None:
     check_devices(args.loop)
 
 
+def check_start_files(args: TrainArgs, env) -> None:
+    """What a new run starts from, read before anything is written: every ``--demos`` file is a demonstration
+    recorded on this run's task, and the ``--init-actor`` policy has the run's policy network (one trained on
+    another task is used, with a notice). Exits with one line naming the file and what differs."""
+    from mjxcath.algos import bc, demos
+    from mjxcath.policy_file import PolicyFileError, read_meta
+
+    paths = getattr(args.algo, "demos", ())
+    try:
+        for path in demos.demo_files(paths) if paths else ():
+            demos.check_same_task(demos.read_meta(path), env)
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"mjxcath-train: --demos: {exc}") from None
+    actor = getattr(args.algo, "init_actor", None)
+    if not actor:
+        return
+    network = args.algo.actor_network if args.algo_name == "ddpg" else args.algo.policy_network
+    try:
+        meta = read_meta(actor)
+    except (OSError, PolicyFileError) as exc:
+        raise SystemExit(f"mjxcath-train: --init-actor {actor}: {exc}") from None
+    differ = bc.network_differences(meta, network)
+    if differ:
+        which = "--actor-network" if args.algo_name == "ddpg" else "--policy-network"
+        raise SystemExit(
+            f"mjxcath-train: --init-actor {actor}: its network differs from the run's {which} ({'; '.join(differ)})"
+        )
+    try:
+        demos.check_same_task(meta, env, where="--init-actor policy")
+    except ValueError as exc:
+        print(f"notice: {exc}; starting from it all the same")
+
+
 def check_devices(loop: LoopConfig) -> None:
     """``--num-devices`` names devices this machine has, and the env batch splits evenly across them."""
     if loop.num_devices != 1:
@@ -302,6 +335,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from mjxcath.algos.checkpoint import CheckpointError
     from mjxcath.algos.guard import NonFiniteError
     from mjxcath.algos.logging import make_progress_fn
+    from mjxcath.algos.loop import StartError
     from mjxcath.policy_file import PolicyFileError
 
     # the envs first: nothing is written before the config and the env are known to work
@@ -314,6 +348,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (KeyError, TypeError, ValueError) as exc:
         raise SystemExit(f"mjxcath-train: cannot build the env: {type(exc).__name__}: {exc}") from None
     run_dir = args.run_dir
+    if not args.resume or latest_checkpoint(run_dir) is None:  # a new start reads these; a resume does not
+        check_start_files(args, env)
     if not args.resume and os.path.isdir(run_dir):
         shutil.rmtree(run_dir)  # empty, or --overwrite
     write_run(run_dir, args.record())
@@ -339,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             eval_env=eval_env,
             resume=bool(args.resume),
         )
-    except (NonFiniteError, CheckpointError, PolicyFileError) as exc:
+    except (NonFiniteError, CheckpointError, PolicyFileError, StartError) as exc:
         raise SystemExit(f"mjxcath-train: {exc}") from None
     finally:
         progress.close()

@@ -167,17 +167,25 @@ class Learner:
         jit; a resumed run has its checkpoint instead)."""
         cfg = self.config
         if cfg.init_actor:
-            actor = load_actor_params(
-                cfg.init_actor, self.policy_network, self.policy_output_size, ts.actor_params
-            )
+            try:
+                actor = load_actor_params(
+                    cfg.init_actor, self.policy_network, self.policy_output_size, ts.actor_params
+                )
+            except (OSError, ValueError) as exc:
+                raise loop.StartError(f"cannot start the actor from {cfg.init_actor}: {exc}") from None
             ts = ts.replace(
                 actor_params=actor,
                 target_actor_params=jax.tree.map(jnp.copy, actor),
                 actor_opt_state=self.actor_opt.init(actor),
             )
         if cfg.demos:
-            rows = demos.buffer_rows(demos.load_demos(cfg.demos), self.env, self.codec, ts.buffer)
-            ts = ts.replace(buffer=jax.jit(replay.replay_insert)(ts.buffer, rows))
+            try:
+                rows = demos.buffer_rows(demos.load_demos(cfg.demos), self.env, self.codec, ts.buffer)
+            except (OSError, ValueError) as exc:
+                raise loop.StartError(
+                    f"cannot start from the demonstrations {list(cfg.demos)}: {exc}"
+                ) from None
+            ts = ts.replace(buffer=jax.jit(replay.replay_insert, donate_argnums=0)(ts.buffer, rows))
         return ts
 
     # acting

@@ -219,9 +219,12 @@ class Learner:
         once, outside jit; a resumed run has its checkpoint instead)."""
         if not self.config.init_actor:
             return ts
-        policy = load_actor_params(
-            self.config.init_actor, self.policy_network, self.policy_output_size, ts.params.policy
-        )
+        try:
+            policy = load_actor_params(
+                self.config.init_actor, self.policy_network, self.policy_output_size, ts.params.policy
+            )
+        except (OSError, ValueError) as exc:
+            raise loop.StartError(f"cannot start the policy from {self.config.init_actor}: {exc}") from None
         params = ts.params.replace(policy=policy)
         return ts.replace(params=params, opt_state=self.optimizer.init(params))
 
