@@ -206,6 +206,14 @@ def test_a_ddpg_run_starts_from_demonstrations_and_a_cloned_actor(arch1, recorde
     ):
         np.testing.assert_array_equal(a, c)
         np.testing.assert_array_equal(b, c)
+    # DDPGfD's pre-training: gradient steps on the demonstrations before the first env step
+    pre = Learner.create(arch1, dataclasses.replace(cfg, pretrain_updates=4, batch_size=16), ENVS)
+    pts0 = pre.fresh_start(pre.init(jax.random.PRNGKey(0)))
+    assert int(pts0.updates) == 4 and int(pts0.env_steps) == 0
+    moved = jax.tree.map(lambda a, b: bool(np.any(a != b)), pts0.critic_params, fresh.critic_params)
+    assert all(jax.tree.leaves(moved))
+    with pytest.raises(ValueError, match="pretrain_updates trains on the demonstrations"):
+        DDPGConfig(pretrain_updates=10)
     with pytest.raises(ValueError, match="init_actor starts the actor's own encoder"):
         DDPGConfig(init_actor=policy, shared_encoder=True)
     # PPO: the clone's outputs are the Gaussian's mean, the scale's outputs stay as a fresh policy's

@@ -87,6 +87,10 @@ class DDPGConfig:
     """Demonstration files or folders (``mjxcath.algos.demos``: ``scripts/record_demos.py``, ``scripts/teleop.py
     --record``) written into the replay buffer before the first env step (recorded on the same env: same
     observations and rewards)."""
+    pretrain_updates: int = 0
+    """Gradient steps (critic, and the actor every ``actor_delay``-th) on the replay buffer holding ``demos``
+    before the first env step: DDPGfD's pre-training, so the critic knows the demonstrations' returns before the
+    actor follows it (0 = off)."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -118,6 +122,9 @@ class DDPGConfig:
             raise ValueError(f"{owner}.gamma must be in [0, 1], got {self.gamma}")
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"{owner}.tau must be in [0, 1], got {self.tau}")
+        check_at_least(owner, "pretrain_updates", self.pretrain_updates, 0)
+        if self.pretrain_updates and not self.demos:
+            raise ValueError(f"{owner}.pretrain_updates trains on the demonstrations: pass demos too")
         if self.init_actor and self.shared_encoder:
             raise ValueError(
                 f"{owner}.init_actor starts the actor's own encoder; with shared_encoder the actor uses the "

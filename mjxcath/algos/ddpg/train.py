@@ -162,9 +162,9 @@ class Learner:
         )
 
     def fresh_start(self, ts: TrainState) -> TrainState:
-        """A new run's state after ``init``: the actor (and its target) from ``config.init_actor`` and the
-        demonstrations of ``config.demos`` in the replay buffer, when given (the loop calls this once, outside
-        jit; a resumed run has its checkpoint instead)."""
+        """A new run's state after ``init``: the actor (and its target) from ``config.init_actor``, the
+        demonstrations of ``config.demos`` in the replay buffer and ``config.pretrain_updates`` gradient steps on
+        them, when given (the loop calls this once, outside jit; a resumed run has its checkpoint instead)."""
         cfg = self.config
         if cfg.init_actor:
             try:
@@ -186,6 +186,9 @@ class Learner:
                     f"cannot start from the demonstrations {list(cfg.demos)}: {exc}"
                 ) from None
             ts = ts.replace(buffer=jax.jit(replay.replay_insert, donate_argnums=0)(ts.buffer, rows))
+        if cfg.pretrain_updates:
+            keys = jax.random.split(jax.random.fold_in(ts.rng, 1), cfg.pretrain_updates)
+            ts, _ = jax.jit(lambda ts, keys: jax.lax.scan(self.update, ts, keys))(ts, keys)
         return ts
 
     # acting
