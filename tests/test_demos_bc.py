@@ -302,6 +302,7 @@ def test_record_clone_and_train_from_the_command_line(tmp_path, capsys) -> None:
     argv += ["--learning-starts", "0", "--actor-network.hidden", "16", "--init-actor", f"{out}/policy.npz"]
     argv += ["--demos", demo, "--runs-dir", str(tmp_path), "--name", "r", "--no-progress-bar"]
     assert train.main(argv) == 0
+    assert "NaN" not in capsys.readouterr().out  # no training episode ended: that metric is left out, not NaN
     saved = json.load(open(tmp_path / "r" / "config.json"))["config"]
     assert saved["demos"] == [demo] and saved["init_actor"] == f"{out}/policy.npz"
     # a resume starts from its checkpoint: the files it started from are not needed again

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 import sys
@@ -379,7 +380,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise SystemExit(f"mjxcath-train: {exc}") from None
     finally:
         progress.close()
-    shown = {k: round(metrics[k], 4) for k in SUMMARY if k in metrics}
+    # a metric without a value (no training episode ended in the last report, no successful episode) is left out
+    shown = {k: round(metrics[k], 4) for k in SUMMARY if k in metrics and math.isfinite(metrics[k])}
     if metrics.get("loop/time_limited"):
         print(
             f"stopped at the time limit ({args.loop.time_limit_s:g} s) after {int(metrics['loop/env_steps'])} of "
