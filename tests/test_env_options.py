@@ -105,6 +105,16 @@ def test_geodesic_distance_by_hand():
     assert d(0.1, 0.1, 0.0) == pytest.approx(0.0, abs=1e-6)
     # straight-line distance from (0.07, 0.04) to the target is 0.067, but along the path it is 0.09
     assert d(0.07, 0.04, 0.0) == pytest.approx(0.06 + 0.03, abs=1e-6)
+    # the point at an arc length: along the first leg, at the corner, along the second, clamped at both ends
+    at = lambda s: np.asarray(path.point_at(jnp.float32(s)))  # noqa: E731
+    for s, want in (
+        (0.05, (0.05, 0, 0)),
+        (0.1, (0.1, 0, 0)),
+        (0.17, (0.1, 0.07, 0)),
+        (-1, (0, 0, 0)),
+        (1, (0.1, 0.1, 0)),
+    ):
+        np.testing.assert_allclose(at(s), want, atol=1e-7)
 
 
 def test_shaping_is_potential_based_and_eq1_is_reported():

@@ -144,7 +144,7 @@ def network_differences(meta: dict[str, Any], network: NetworkConfig) -> list[st
         f"{f.name}: file {theirs.get(f.name)}, run {getattr(network, f.name)}"
         for f in dataclasses.fields(NetworkConfig)
         if f.name not in ("init", "head_init_scale")  # how a network starts, not what it computes
-        and _norm(theirs.get(f.name)) != _norm(getattr(network, f.name))
+        and demos.json_form(theirs.get(f.name)) != demos.json_form(getattr(network, f.name))
     ]
 
 
@@ -187,7 +187,3 @@ def load_actor_params(path: str, network: NetworkConfig, output_size: int, fresh
         raise PolicyFileError(f"{path}: has parameters the run's network lacks: {sorted(extra)}")
     params = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(ours), leaves)
     return {"params": params} if "params" in fresh else params
-
-
-def _norm(v: Any) -> Any:
-    return tuple(v) if isinstance(v, list | tuple) else v

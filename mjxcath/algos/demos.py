@@ -214,7 +214,7 @@ def check_same_task(meta: dict[str, Any], env: Env, where: str = "demonstration"
 
     def value(cfg: Any, k: str) -> Any:
         v = cfg.get(k) if isinstance(cfg, dict) else getattr(cfg, k)
-        return default_target if k == "target" and v is None else _plain(v)
+        return default_target if k == "target" and v is None else json_form(v)
 
     differ = [
         f"{k}: recorded {recorded[k]!r}, this env {getattr(config, k)!r}"
@@ -225,7 +225,8 @@ def check_same_task(meta: dict[str, Any], env: Env, where: str = "demonstration"
         raise ValueError(f"the {where} was recorded on another task ({'; '.join(differ)})")
 
 
-def _plain(v: Any) -> Any:
+def json_form(v: Any) -> Any:
+    """``v`` as a config read back from JSON holds it (tuples as lists), for comparing the two."""
     return list(v) if isinstance(v, list | tuple) else v
 
 

@@ -104,11 +104,6 @@ class ScriptedExpert:
                 f"ExpertConfig.tip_link must be < the wire's {n_links} links, got {config.tip_link}"
             )
         self.env, self.config, self.path = env, config, env._path
-        cl = np.asarray(env.scene.phantom.centerlines[env.target_name], np.float64)
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(cl[:, :3], axis=0), axis=1))])
-        keep = np.concatenate([[True], np.diff(arc) > 1e-9])
-        self._points = jnp.asarray(cl[keep, :3], jnp.float32)
-        self._arcs = jnp.asarray(arc[keep], jnp.float32)
         # every other branch: its path, and along it (at its vertices' arc lengths) its radius and how far each
         # vertex lies from the nearest vertex inside the target's tube (0 for those inside)
         self._branches: list[tuple[GeodesicPath, jax.Array, jax.Array, jax.Array]] = []
@@ -119,8 +114,6 @@ class ScriptedExpert:
             if name == env.target_name or len(other) < 2:
                 continue
             arcs = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(other[:, :3], axis=0), axis=1))])
-            kept = np.concatenate([[True], np.diff(arcs) > 1e-9])
-            other, arcs = other[kept], arcs[kept]
             lateral = np.asarray(jax.vmap(self.path.project)(jnp.asarray(other[:, :3], jnp.float32))[1])
             inside = lateral <= other[:, 3]
             if inside.all():
@@ -141,11 +134,6 @@ class ScriptedExpert:
             stalled=jnp.zeros((), jnp.int32),
             retract=jnp.zeros((), jnp.int32),
         )
-
-    def _point_at(self, s: jax.Array) -> jax.Array:
-        i = jnp.clip(jnp.searchsorted(self._arcs, s) - 1, 0, self._points.shape[0] - 2)
-        t = jnp.clip((s - self._arcs[i]) / (self._arcs[i + 1] - self._arcs[i]), 0.0, 1.0)
-        return self._points[i] + t * (self._points[i + 1] - self._points[i])
 
     def in_wrong_branch(self, head: jax.Array) -> jax.Array:
         """bool: the head (3,) is inside another branch than the target's (module docstring, rule 1)."""
@@ -172,7 +160,7 @@ class ScriptedExpert:
         axis = ro.cath_axis[-c.tip_link]
         bend = head - ro.cath_pos[-c.tip_link]
         bend = bend - jnp.dot(bend, axis) * axis
-        ahead = self._point_at(s + c.look_ahead) - head
+        ahead = self.path.point_at(s + c.look_ahead) - head
         ahead = ahead - jnp.dot(ahead, axis) * axis
         angle = jnp.arctan2(jnp.dot(axis, jnp.cross(bend, ahead)), jnp.dot(bend, ahead))
 

@@ -42,6 +42,12 @@ class GeodesicPath:
         i = jnp.argmin(d)
         return self._s0[i] + t[i] * self._len[i], d[i]
 
+    def point_at(self, s: jax.Array) -> jax.Array:
+        """The point (3,) of the path at arc length ``s`` (clamped to the path's ends)."""
+        i = jnp.clip(jnp.searchsorted(self._s0, s, side="right") - 1, 0, self._s0.shape[0] - 1)
+        t = jnp.clip((s - self._s0[i]) / self._len[i], 0.0, 1.0)
+        return self._a[i] + t * self._ab[i]
+
     def distance(self, p: jax.Array) -> jax.Array:
         """Geodesic distance (m) of ``p`` (3,) to the target along the path."""
         s, lateral = self.project(p)
