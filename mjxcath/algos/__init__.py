@@ -12,7 +12,8 @@ Shared, algorithm-agnostic modules:
   * ``acting``: batched reset/step, ``example_obs``, ``ObsCodec`` (compact pixel replay), ``Transition``,
     ``unroll``, on-device ``EpisodeStats``.
   * ``replay``: fixed-shape time-major ring buffer on device, uniform and n-step sampling.
-  * ``evaluation``: ``make_evaluator(env, policy_apply, num_episodes, max_steps)`` -> jitted eval.
+  * ``evaluation``: ``make_evaluator(env, policy_apply, num_episodes, max_steps)`` -> jitted eval;
+    ``make_value_profile`` -> the learner's value against the return-to-go along whole episodes.
   * ``logging``: ``progress_fn(step, metrics)`` callbacks (tqdm, CSV, TensorBoard),
     keys ``train/*``, ``eval/*``.
   * ``checkpoint``: orbax ``Checkpointer`` (restore skips a checkpoint that cannot be read), ``latest_checkpoint``,
@@ -28,6 +29,7 @@ Algorithm package contract (``mjxcath.algos.ddpg``, ``mjxcath.algos.ppo``; brax'
     train(env, config, loop_config, *, run_dir=None, progress_fn=None, eval_env=None, resume=False)
         -> (policy_params, metrics)
     restore_policy(run_dir, env, step=None) -> (network_config, policy_params, output_size)  # for export
+    restore_learner(run_dir, env, step=None) -> (learner, train_state)  # the whole state, e.g. its critic
 
 ``train`` runs ``loop_config.total_steps`` env steps (summed over parallel envs); with ``run_dir`` it writes
 ``config.json``, checkpoints under ``run_dir/checkpoints`` and ``policy.npz`` at the end; ``resume=True``

@@ -120,3 +120,71 @@ def make_evaluator(
         return out
 
     return jax.jit(evaluate)
+
+
+def make_value_profile(
+    env: Env,
+    policy_apply: PolicyApply,
+    value_fn: Callable[[PyTree, PyTree], jax.Array],
+    num_episodes: int,
+    max_steps: int,
+    gamma: float,
+) -> Callable[..., dict[str, jax.Array]]:
+    """A jitted ``profile(params, rng, value_params) -> {"value", "return_to_go", "alive"}``, each
+    ``(max_steps, num_episodes)``: the critic-calibration check along whole episodes rather than at the reset
+    states only. ``num_episodes`` deterministic episodes from ``batched_reset(env, rng, num_episodes)`` (the
+    evaluator's resets for the same key); at step t of episode e, ``value`` is ``value_fn(value_params, obs_t)``
+    (the learner's estimate of its policy's discounted return from there), ``return_to_go`` the Monte-Carlo
+    ``sum_{k >= t} gamma^(k-t) r_k`` of the training reward until the episode ends (an episode still running at
+    ``max_steps`` is cut there, as in ``make_evaluator``), and ``alive`` 1 while the episode runs (its first
+    episode only: steps after the first ``done`` are 0 and carry nothing)."""
+
+    def profile(params: PyTree, rng: jax.Array, value_params: PyTree) -> dict[str, jax.Array]:
+        state = batched_reset(env, rng, num_episodes)
+
+        def body(carry: tuple[Any, jax.Array], _: None) -> tuple[Any, tuple[jax.Array, ...]]:
+            s, alive = carry
+            value = value_fn(value_params, s.obs)
+            nxt = batched_step(env, s, policy_apply(params, s.obs))
+            return (nxt, alive * (1.0 - nxt.done)), (value, alive * nxt.reward, alive)
+
+        ones = jnp.ones((num_episodes,), jnp.float32)
+        _, (value, reward, alive) = jax.lax.scan(body, (state, ones), None, length=max_steps)
+
+        def back(after: jax.Array, step: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+            r, a = step
+            g = a * (r + gamma * after)
+            return g, g
+
+        _, to_go = jax.lax.scan(back, jnp.zeros_like(ones), (reward, alive), reverse=True)
+        return {"value": value, "return_to_go": to_go, "alive": alive}
+
+    return jax.jit(profile)
+
+
+def value_profile_table(profile: dict[str, Any], every: int) -> list[dict[str, float]]:
+    """Rows of a ``make_value_profile`` result (host arrays): at steps 0, ``every``, 2 ``every``, ... while
+    some episode runs, over the episodes running at that step: ``step``, ``episodes``, ``value`` and
+    ``return_to_go`` (their means) and ``calibration`` = ``(value - return_to_go) / |return_to_go|`` of the
+    means (``eval/critic_calibration``'s form; step 0 is that check)."""
+    if every < 1:
+        raise ValueError(f"every must be >= 1 step, got {every}")
+    import numpy as np
+
+    value, to_go, alive = (np.asarray(profile[k], np.float64) for k in ("value", "return_to_go", "alive"))
+    rows = []
+    for t in range(0, value.shape[0], every):
+        on = alive[t] > 0
+        if not on.any():
+            break
+        v, g = float(value[t][on].mean()), float(to_go[t][on].mean())
+        rows.append(
+            {
+                "step": float(t),
+                "episodes": float(on.sum()),
+                "value": v,
+                "return_to_go": g,
+                "calibration": (v - g) / max(abs(g), 1e-6),
+            }
+        )
+    return rows

@@ -361,11 +361,17 @@ def train(
     return jax.device_get(learner.policy_params(ts)), metrics
 
 
+def restore_state(learner: Learner, run_dir: str, step: int | None = None) -> Any:
+    """The training state of checkpoint ``step`` (default newest) of ``run_dir``, restored on the default device
+    whatever device count wrote it."""
+    abstract = sharding.on_default_device(jax.eval_shape(learner.init, jax.random.PRNGKey(0)))
+    return restore_checkpoint(run_dir, abstract, step)
+
+
 def restore_policy(
     learner: Learner, run_dir: str, step: int | None = None
 ) -> tuple[NetworkConfig, PyTree, int]:
     """``(network_config, policy_params, output_size)`` of checkpoint ``step`` (default newest) of ``run_dir``,
     restored on the default device whatever device count wrote it."""
-    abstract = sharding.on_default_device(jax.eval_shape(learner.init, jax.random.PRNGKey(0)))
-    ts = restore_checkpoint(run_dir, abstract, step)
+    ts = restore_state(learner, run_dir, step)
     return learner.policy_network, jax.device_get(learner.policy_params(ts)), learner.policy_output_size

@@ -4,13 +4,21 @@
 * ``networks``: ``Networks`` (actor, critic, shared encoder), ``make_networks``;
 * ``losses``: ``compute_critic_loss``, ``compute_actor_loss``, ``polyak``;
 * ``train``: ``TrainState``, ``Learner`` (one jitted iteration: collect, replay, updates), ``train`` and
-  ``restore_policy`` (the host loop is ``mjxcath.algos.loop``).
+  ``restore_learner``, ``restore_policy`` (the host loop is ``mjxcath.algos.loop``).
 """
 
 from mjxcath.algos.ddpg.config import DDPGConfig
 from mjxcath.algos.ddpg.losses import SATURATED_PREACT, compute_actor_loss, compute_critic_loss, polyak
 from mjxcath.algos.ddpg.networks import Networks, make_networks
-from mjxcath.algos.ddpg.train import ALGO, DATA_PARALLEL_AXES, Learner, TrainState, restore_policy, train
+from mjxcath.algos.ddpg.train import (
+    ALGO,
+    DATA_PARALLEL_AXES,
+    Learner,
+    TrainState,
+    restore_learner,
+    restore_policy,
+    train,
+)
 
 CONFIG_CLASS = DDPGConfig
 
@@ -27,6 +35,7 @@ __all__ = [
     "compute_critic_loss",
     "make_networks",
     "polyak",
+    "restore_learner",
     "restore_policy",
     "train",
 ]

@@ -362,8 +362,19 @@ def train(
     )
 
 
-def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[NetworkConfig, PyTree, int]:
-    """``(network_config, policy_params, output_size)`` of checkpoint ``step`` (default newest)."""
+def run_learner(run_dir: str, env: Env) -> Learner:
+    """The learner of the run in ``run_dir`` (its saved config) on ``env``."""
     _, cfg = load_config(run_dir, DDPGConfig)
     assert isinstance(cfg, DDPGConfig)
-    return loop.restore_policy(Learner.create(env, cfg, load_loop_config(run_dir).num_envs), run_dir, step)
+    return Learner.create(env, cfg, load_loop_config(run_dir).num_envs)
+
+
+def restore_learner(run_dir: str, env: Env, step: int | None = None) -> tuple[Learner, TrainState]:
+    """``(learner, train_state)`` of checkpoint ``step`` (default newest) of ``run_dir``."""
+    learner = run_learner(run_dir, env)
+    return learner, loop.restore_state(learner, run_dir, step)
+
+
+def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[NetworkConfig, PyTree, int]:
+    """``(network_config, policy_params, output_size)`` of checkpoint ``step`` (default newest)."""
+    return loop.restore_policy(run_learner(run_dir, env), run_dir, step)

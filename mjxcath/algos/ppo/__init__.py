@@ -5,7 +5,7 @@
 * ``losses``: ``compute_gae`` (truncation bootstrapping), ``compute_loss`` (clipped surrogate);
 * ``rewards``: reward normalisation by the running std of the discounted return;
 * ``train``: ``TrainState``, ``Learner`` (one jitted iteration: rollout, GAE, epochs), ``train`` and
-  ``restore_policy`` (the host loop is ``mjxcath.algos.loop``).
+  ``restore_learner``, ``restore_policy`` (the host loop is ``mjxcath.algos.loop``).
 """
 
 from mjxcath.algos.ppo.config import PPOConfig
@@ -32,6 +32,7 @@ from mjxcath.algos.ppo.train import (
     explained_variance,
     make_lr_schedule,
     policy_params_of,
+    restore_learner,
     restore_policy,
     restore_train_state,
     train,
@@ -64,6 +65,7 @@ __all__ = [
     "make_networks",
     "normalize_obs",
     "policy_params_of",
+    "restore_learner",
     "restore_policy",
     "restore_train_state",
     "reward_std",

@@ -381,7 +381,18 @@ def restore_policy(run_dir: str, env: Env, step: int | None = None) -> tuple[Net
     ``policy_params`` are ``deterministic_policy_params`` (normaliser folded in) of a
     ``networks.PolicyNetwork(network_config, output_size)``; ``output_size = 2 * env.action_size``.
     """
+    return loop.restore_policy(run_learner(run_dir, env), run_dir, step)
+
+
+def run_learner(run_dir: str, env: Env) -> Learner:
+    """The learner of the run in ``run_dir`` (its saved config) on ``env``."""
     _, config = checkpoint.load_config(run_dir, PPOConfig)
     assert isinstance(config, PPOConfig)
     run = checkpoint.load_loop_config(run_dir)
-    return loop.restore_policy(Learner.create(env, config, run.num_envs, run.total_steps), run_dir, step)
+    return Learner.create(env, config, run.num_envs, run.total_steps)
+
+
+def restore_learner(run_dir: str, env: Env, step: int | None = None) -> tuple[Learner, TrainState]:
+    """``(learner, train_state)`` of checkpoint ``step`` (default newest) of ``run_dir``."""
+    learner = run_learner(run_dir, env)
+    return learner, loop.restore_state(learner, run_dir, step)
