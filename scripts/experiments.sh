@@ -6,7 +6,8 @@
 #   bash scripts/experiments.sh ladder    # the pixel rungs of the learning ladder, side by side on one GPU
 # Settings (environment): RUNS (run folder, default runs), ALGOS (default "ddpg ppo"), PHANTOMS (default "arch1 arch2"),
 # SEEDS (default "0 1 2"), STEPS (env steps per run, default 600000), ENVS (default 1024), EXTRA (more
-# mjxcath-train flags; ladder: added to each new run, e.g. EXTRA="--tau 0.02" for DDPG rungs), OUT (bench output folder, default results/bench_local), LIMIT (ladder: each run's
+# mjxcath-train flags; ladder: added to each new run, e.g. EXTRA="--tau 0.02" for DDPG rungs), OUT (bench output
+# folder, default results/bench_local), LIMIT (ladder: each run's
 # wall-clock allowance in s, --time-limit-s; a stopped run goes on from its checkpoint when the ladder is run again),
 # SEED (ladder: default 0), RUNGS (ladder: NAME or NAME:SEED tokens, see below; default
 # "ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2").

@@ -17,6 +17,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjxcath.algos.acting import batched_reset, batched_step
 from mjxcath.envs.base import Env
@@ -169,8 +170,6 @@ def value_profile_table(profile: dict[str, Any], every: int) -> list[dict[str, f
     means (``eval/critic_calibration``'s form; step 0 is that check)."""
     if every < 1:
         raise ValueError(f"every must be >= 1 step, got {every}")
-    import numpy as np
-
     value, to_go, alive = (np.asarray(profile[k], np.float64) for k in ("value", "return_to_go", "alive"))
     rows = []
     for t in range(0, value.shape[0], every):
