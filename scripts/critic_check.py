@@ -40,6 +40,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse(argv)
+    from mjxcath.cli import process
+
+    process.setup()  # XLA flags on a CPU, quiet MuJoCo Warp
     import jax
 
     from mjxcath.algos import get_algo

@@ -57,7 +57,7 @@ ladder)
   # expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and behaviour
   # cloning") and main (the README's main job: `mjxcath-train --num-envs 1024`, the
   # built-in defaults). Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
-  # the same resets (the asymmetric actor needs only the pixels env).
+  # the same resets (the asymmetric actor needs only the pixels env), and scripts/critic_check.py on each run.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   mkdir -p "$RUNS/demos"
   ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000
@@ -113,6 +113,14 @@ ladder)
     # shellcheck disable=SC2086
     mjxcath-eval ${groups[$phantom]} --env.phantom "$phantom" --env.obs-type pixels --episodes 100 \
       --out "$RUNS/ladder_$phantom" &
+  done
+  wait
+  # the critic-calibration check along whole episodes, from each run's last checkpoint
+  for phantom in "${!groups[@]}"; do
+    for run in ${groups[$phantom]}; do
+      python scripts/critic_check.py "$run" --episodes 20 --max-steps 600 --json "$run/critic_check.json" \
+        > "$run/critic_check.md" 2> "$run/critic_check.log" &
+    done
   done
   wait
   ;;

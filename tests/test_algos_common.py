@@ -15,6 +15,7 @@ import pytest
 from mjxcath.algos import acting, replay
 from mjxcath.algos.checkpoint import (
     Checkpointer,
+    CheckpointError,
     config_from_dict,
     config_to_dict,
     latest_checkpoint,
@@ -344,6 +345,23 @@ def test_checkpoint_roundtrip_and_config_json(tmp_path: os.PathLike) -> None:
     assert config_from_dict(_Cfg, config_to_dict(cfg)) == cfg
     with pytest.raises(ValueError, match=r"unknown _Cfg fields in saved config: \['bogus'\]"):
         config_from_dict(_Cfg, {"bogus": 1})
+
+
+def test_restore_leaves_out_fields_sized_by_the_batch(tmp_path: os.PathLike) -> None:
+    """``skip``: a state saved with 8 envs restores its parameters into a 2-env target; the skipped field is the
+    target's own. Without ``skip`` the shapes do not fit and the checkpoint cannot be read."""
+    run = str(tmp_path)
+    saved = {"params": {"w": jnp.arange(3.0)}, "env_state": jnp.ones((8, 5)), "n": jnp.int32(4)}
+    ckpt = Checkpointer(run)
+    ckpt.save(1, saved)
+    ckpt.close()
+    target = {"params": {"w": jnp.zeros(3)}, "env_state": jnp.zeros((2, 5)), "n": jnp.int32(0)}
+    back = restore_checkpoint(run, target, skip=("env_state",))
+    np.testing.assert_array_equal(np.asarray(back["params"]["w"]), [0.0, 1.0, 2.0])
+    assert int(back["n"]) == 4 and back["env_state"] is target["env_state"]
+    with pytest.raises(CheckpointError, match=r"can be read: 1: ValueError: Requested shape: \(2, 5\)"):
+        restore_checkpoint(run, target)
+    assert os.listdir(os.path.join(run, "checkpoints")) == ["1"]  # a reader moves nothing
 
 
 def test_csv_and_tensorboard_logging(tmp_path: os.PathLike) -> None:

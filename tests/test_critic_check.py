@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjxcath.algos import ddpg
 from mjxcath.algos.ddpg import DDPGConfig, Learner
 from mjxcath.algos.evaluation import make_evaluator, make_value_profile, value_profile_table
 from mjxcath.algos.loop import make_policy_apply
@@ -104,6 +105,10 @@ def test_script_on_a_trained_run(tmp_path: os.PathLike, capsys: pytest.CaptureFi
         == 0
     )
     printed = capsys.readouterr().out
+    # the learner's part of the state only: what is sized by the env batch is not read
+    learner, ts = ddpg.restore_learner(os.path.join(runs, "pm"), PointMassEnv())
+    assert ts.buffer is None and ts.env_state is None and ts.noise is None and ts.stats is None
+    assert int(ts.env_steps) == 32 and learner.policy_params(ts) is not None
     assert "| step | episodes running | value | return-to-go | calibration |" in printed
     saved = json.load(open(out))
     assert saved["rows"][0]["step"] == 0.0 and saved["rows"][0]["episodes"] == 3.0

@@ -124,6 +124,17 @@ def _nonempty_leaves(tree: Any) -> dict[str, Any]:
     return {_leaf_key(i): leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if np.size(leaf) > 0}
 
 
+def _top_field(path: tuple[Any, ...]) -> str | None:
+    """The top-level field name of a leaf's key path (a dataclass attribute or a dict key)."""
+    if not path:
+        return None
+    key = path[0]
+    for attr in ("name", "key"):
+        if hasattr(key, attr):
+            return str(getattr(key, attr))
+    return None
+
+
 class CheckpointError(RuntimeError):
     """No checkpoint of a run could be restored (every candidate is named with the reason it was skipped)."""
 
@@ -184,6 +195,7 @@ class Checkpointer:
             max_to_keep=max_to_keep, create=writable, cleanup_tmp_directories=writable
         )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
+        self._partial: ocp.CheckpointManager | None = None
 
     def save(self, step: int, state: Any, wait: bool = True) -> None:
         """Save ``state`` as checkpoint ``step`` (blocks until written when ``wait``)."""
@@ -199,19 +211,53 @@ class Checkpointer:
         """Steps of the complete checkpoints, oldest first."""
         return sorted(self._manager.all_steps())
 
-    def _restore_step(self, target: Any, step: int) -> Any:
+    def _restore_step(self, target: Any, step: int, skip: tuple[str, ...] = ()) -> Any:
         leaves, treedef = jax.tree.flatten(target)
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _nonempty_leaves(target))
+        wanted = _nonempty_leaves(target)
+        if skip:
+            paths = jax.tree_util.tree_flatten_with_path(target)[0]
+            dropped = {_leaf_key(i) for i, (path, _) in enumerate(paths) if _top_field(path) in skip}
+            wanted = {k: v for k, v in wanted.items() if k not in dropped}
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, wanted)
         _install_read_failure_filters()  # before: a failed read's siblings may finish while it raises
         try:
-            saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
+            if skip:  # a subset of the saved leaves: the plain PyTree handler reads it (partial_restore)
+                saved = self._partial_manager().restore(
+                    int(step),
+                    args=ocp.args.PyTreeRestore(
+                        abstract,
+                        restore_args=ocp.checkpoint_utils.construct_restore_args(abstract),
+                        partial_restore=True,
+                    ),
+                )
+            else:
+                saved = self._manager.restore(int(step), args=ocp.args.StandardRestore(abstract))
         except Exception:
             gc.collect()  # the failed sibling reads now (their records are filtered), not at a random later point
             raise
         return jax.tree.unflatten(treedef, [saved.get(_leaf_key(i), leaf) for i, leaf in enumerate(leaves)])
 
-    def restore(self, target: Any, step: int | None = None, log: Callable[[str], None] | None = None) -> Any:
+    def _partial_manager(self) -> ocp.CheckpointManager:
+        """A read-only manager whose handler restores a subset of a checkpoint's leaves."""
+        if self._partial is None:
+            options = ocp.CheckpointManagerOptions(create=False, cleanup_tmp_directories=False)
+            self._partial = ocp.CheckpointManager(
+                self.directory, options=options, item_handlers=ocp.PyTreeCheckpointHandler()
+            )
+        return self._partial
+
+    def restore(
+        self,
+        target: Any,
+        step: int | None = None,
+        log: Callable[[str], None] | None = None,
+        skip: tuple[str, ...] = (),
+    ) -> Any:
         """Restore checkpoint ``step`` into the structure/dtypes/shardings of ``target``.
+
+        ``skip`` names top-level fields of ``target`` (attributes of a dataclass state, keys of a dict) that
+        are not read: their leaves come back as ``target``'s own, whatever shapes the checkpoint holds there
+        (a training state restored for its parameters on an env batch of another size).
 
         ``step=None``: the newest checkpoint that reads back whole. A newer one that does not (truncated or
         corrupt files) is skipped with a message through ``log`` (default: stderr) naming it and why; a writable
@@ -225,7 +271,7 @@ class Checkpointer:
                     f"no checkpoint {step} in {self.directory}; checkpoints: {steps or 'none'}"
                 )
             try:
-                return self._restore_step(target, int(step))
+                return self._restore_step(target, int(step), skip)
             except Exception as exc:  # noqa: BLE001 (orbax/TensorStore raise bare Exceptions)
                 raise CheckpointError(
                     f"checkpoint {step} in {self.directory} cannot be read: {_reason(exc)}"
@@ -235,7 +281,7 @@ class Checkpointer:
         skipped: list[str] = []
         for s in reversed(steps):
             try:
-                restored = self._restore_step(target, s)
+                restored = self._restore_step(target, s, skip)
             except Exception as exc:  # noqa: BLE001
                 where = os.path.join(self.directory, str(s))
                 note = f"skipped checkpoint {s} ({where}): it cannot be read ({_reason(exc)})"
@@ -265,6 +311,8 @@ class Checkpointer:
         """Wait for pending saves and release the manager."""
         self._manager.wait_until_finished()
         self._manager.close()
+        if self._partial is not None:
+            self._partial.close()
 
 
 def latest_checkpoint(run_dir: str) -> int | None:
@@ -276,13 +324,14 @@ def latest_checkpoint(run_dir: str) -> int | None:
     return max(steps) if steps else None
 
 
-def restore_checkpoint(run_dir: str, target: Any, step: int | None = None) -> Any:
+def restore_checkpoint(run_dir: str, target: Any, step: int | None = None, skip: tuple[str, ...] = ()) -> Any:
     """Restore checkpoint ``step`` (default: the newest that reads back whole, see ``Checkpointer.restore``) of
-    ``run_dir`` into the structure of ``target``; nothing in the run directory is changed."""
+    ``run_dir`` into the structure of ``target``, leaving out the top-level fields ``skip``; nothing in the run
+    directory is changed."""
     if not os.path.isdir(os.path.join(run_dir, CHECKPOINT_DIR)):
         raise CheckpointError(f"{run_dir} has no {CHECKPOINT_DIR}/ folder: no checkpoint to restore")
     ckpt = Checkpointer(run_dir, max_to_keep=None, writable=False)
     try:
-        return ckpt.restore(target, step)
+        return ckpt.restore(target, step, skip=skip)
     finally:
         ckpt.close()

@@ -361,11 +361,20 @@ def train(
     return jax.device_get(learner.policy_params(ts)), metrics
 
 
+#: Fields of a training state sized by the env batch (env states, replay, per-env noise and episode statistics).
+ROLLOUT_FIELDS = ("env_state", "buffer", "noise", "stats")
+
+
 def restore_state(learner: Learner, run_dir: str, step: int | None = None) -> Any:
-    """The training state of checkpoint ``step`` (default newest) of ``run_dir``, restored on the default device
-    whatever device count wrote it."""
+    """The learner's part of the training state of checkpoint ``step`` (default newest) of ``run_dir``,
+    restored on the default device whatever device count wrote it: parameters, optimiser states, normalisers,
+    counters and rng. The fields sized by the env batch (``ROLLOUT_FIELDS``) are neither read nor allocated and
+    come back as None, so a run restores on an env of any batch size (MuJoCo Warp's contact arrays are sized
+    for the whole batch) without reading its replay. A run goes on from its full state with ``train(resume=)``."""
     abstract = sharding.on_default_device(jax.eval_shape(learner.init, jax.random.PRNGKey(0)))
-    return restore_checkpoint(run_dir, abstract, step)
+    skip = tuple(f for f in ROLLOUT_FIELDS if hasattr(abstract, f))
+    ts = restore_checkpoint(run_dir, abstract, step, skip=skip)
+    return dataclasses.replace(ts, **dict.fromkeys(skip)) if skip else ts
 
 
 def restore_policy(
