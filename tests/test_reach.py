@@ -132,3 +132,28 @@ def test_noise_baseline_moves_the_wire_and_is_seeded() -> None:
     for bad in (["--action", "2,0"], ["--action=nan,0"], ["--action", "1"], ["--noise-std", "-1"]):
         with pytest.raises(SystemExit):
             cb.main([*bad, "--phantoms", "arch1", "--episodes", "1", "--max-steps", "1"])
+
+
+def test_force_scaling_definitions_by_hand_and_a_scaled_catheter() -> None:
+    """scripts/force_scaling.py: each force definition on three steps by hand (contacts [1, 3] N, none, [5] N),
+    and one short episode per scaling: the scaled parameters reach the model, and a weaker slider presses the
+    wall less (the slider's push sets the contact forces)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import force_scaling as fs
+
+    got = fs.episode_forces([np.array([1.0, 3.0]), np.zeros(0), np.array([5.0])], 0.012)
+    assert got["sum_mean"] == 3.0  # (4 + 0 + 5) / 3 steps
+    assert got["per_contact_step"] == 3.5  # (2 + 5) / 2 steps with contacts
+    assert got["per_contact_all"] == 3.0  # (1 + 3 + 5) / 3 contacts
+    assert got["max"] == 5.0 and got["contacts_per_step"] == 1.0 and got["steps_with_contact"] == 2 / 3
+    np.testing.assert_allclose(got["seconds"], 0.036)
+    assert fs.episode_forces([], 0.012)["sum_mean"] == 0.0
+
+    kw = dict(episodes=1, max_steps=60, sim="nofluid_stiff")
+    base = fs.run_scenario("arch1", (1.0, 0.0), 1.0, 1.0, 1.0, **kw)
+    weak = fs.run_scenario("arch1", (1.0, 0.0), 0.5, 0.0, 0.1, **kw)
+    assert (weak["stiffness_link1"], weak["rotator_gear"], weak["slider_kv"]) == (10.0, 0.0, 0.5)
+    assert base["mean"]["sum_mean"] > 0 and weak["mean"]["sum_mean"] < 0.5 * base["mean"]["sum_mean"]
+    assert len(base["per_episode"]) == 1 and base["diverged"] == 0

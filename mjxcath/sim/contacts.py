@@ -120,26 +120,32 @@ def wall_contacts_jax(d, walls: WallRange, condim: int) -> WallContacts:
     return WallContacts(per_contact.sum(), max_force, wall.sum(), jnp.zeros((), bool))
 
 
-def wall_contacts_c(d: mujoco.MjData, walls: WallRange) -> tuple[float, float, int]:
-    """``(force sum, max contact force, count)`` from MuJoCo C's ``d.contact`` and ``d.efc_force`` (NumPy).
+def wall_contact_forces_c(d: mujoco.MjData, walls: WallRange) -> np.ndarray:
+    """The normal force (N) of each active catheter-wall contact of MuJoCo C's ``d`` ((k,) NumPy, k >= 0).
 
     A contact with ``efc_address >= 0`` has ``1`` (frictionless) or ``2 (dim - 1)`` (pyramidal) consecutive
     constraint rows; its force is their sum, as in the MJX readers above.
     """
     n = d.ncon
     if n == 0:
-        return 0.0, 0.0, 0
+        return np.zeros(0)
     con = d.contact
     geom = con.geom
     adr = con.efc_address
     wall = (walls.contains(geom[:, 0]) | walls.contains(geom[:, 1])) & (adr >= 0)
     if not wall.any():
-        return 0.0, 0.0, 0
+        return np.zeros(0)
     adr, dim = adr[wall], con.dim[wall]
     if np.all(dim == 1):
-        per = d.efc_force[adr]
-    else:
-        nrows = np.where(dim > 1, 2 * (dim - 1), 1)
-        csum = np.concatenate([[0.0], np.cumsum(d.efc_force)])
-        per = csum[adr + nrows] - csum[adr]
-    return float(per.sum()), float(per.max()), int(wall.sum())
+        return np.asarray(d.efc_force[adr], np.float64)
+    nrows = np.where(dim > 1, 2 * (dim - 1), 1)
+    csum = np.concatenate([[0.0], np.cumsum(d.efc_force)])
+    return csum[adr + nrows] - csum[adr]
+
+
+def wall_contacts_c(d: mujoco.MjData, walls: WallRange) -> tuple[float, float, int]:
+    """``(force sum, max contact force, count)`` of ``wall_contact_forces_c``."""
+    per = wall_contact_forces_c(d, walls)
+    if per.size == 0:
+        return 0.0, 0.0, 0
+    return float(per.sum()), float(per.max()), int(per.size)
