@@ -179,7 +179,7 @@ def test_autoreset_candidate_matches_full_reset(env):
     """The cheap auto-reset (shifted initial kinematics, no per-env forward) gives reset()'s observation."""
     key = jax.random.PRNGKey(11)
     full = jax.jit(env.reset)(key)
-    data, ro = jax.jit(env._autoreset_candidate)(key)
+    data, ro, _ = jax.jit(env._autoreset_candidate)(key)
     obs, _ = env._observe(ro, None, jnp.zeros(2, jnp.float32))
     np.testing.assert_allclose(np.asarray(obs), np.asarray(full.obs), atol=1e-6)
     np.testing.assert_array_equal(np.asarray(data.mocap_pos), np.asarray(full.data.mocap_pos))

@@ -50,7 +50,7 @@ def test_initial_rotation_turns_the_wire_and_autoreset_matches_reset(impl):
     assert np.all(np.abs(angles) <= np.pi) and np.std(angles) > 0.5
     key = jax.random.PRNGKey(7)
     full = jax.jit(env.reset)(key)
-    _, ro = jax.jit(env._autoreset_candidate)(key)
+    _, ro, _ = jax.jit(env._autoreset_candidate)(key)
     obs, _ = env._observe(ro, None, jnp.zeros(2, jnp.float32))
     np.testing.assert_allclose(np.asarray(obs), np.asarray(full.obs), atol=1e-6)
     # the rotation is physics state: a pre-curved tip turned by pi bends the other way

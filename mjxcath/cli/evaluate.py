@@ -356,6 +356,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "env": dataclasses.asdict(first.env),
         "env_label": label,
     }
+    if getattr(env, "pool", None) is not None:  # per_episode["arch"] indexes these
+        common["arches"] = list(env.pool.names)
     rows = []
     for j, (i, mode) in enumerate(entries):
         s = sources[i]

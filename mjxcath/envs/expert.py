@@ -93,6 +93,11 @@ class ScriptedExpert:
     """The expert of the module docstring for one env (its phantom, target and wire)."""
 
     def __init__(self, env: CatheterNavigation, config: ExpertConfig = ExpertConfig()) -> None:
+        if env.pool is not None:
+            raise ValueError(
+                "the scripted expert follows one phantom's centerlines; this env draws its phantom from a pool "
+                "(arch_pool, arch_pool_extra): use an env of one phantom"
+            )
         if env._path is None:
             raise ValueError(
                 f"the scripted expert follows the centerline to the target {env.target_name!r}, and phantom "

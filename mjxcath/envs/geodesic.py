@@ -52,3 +52,36 @@ class GeodesicPath:
         """Geodesic distance (m) of ``p`` (3,) to the target along the path."""
         s, lateral = self.project(p)
         return jnp.abs(self.target_arc - s) + lateral
+
+
+class GeodesicPaths:
+    """The centerline paths of several phantoms (a pool), stacked: ``distance(p, k)`` is path ``k``'s
+    ``GeodesicPath.distance(p)``. Shorter paths are padded by segments far from every phantom, which are never
+    the nearest."""
+
+    FAR = 1e3
+    """Where the padding segments lie (m)."""
+
+    def __init__(self, paths: list[GeodesicPath]) -> None:
+        if not paths:
+            raise ValueError("GeodesicPaths needs at least one path")
+        n = max(p._a.shape[0] for p in paths)
+
+        def pad(x: jax.Array, value: float) -> np.ndarray:
+            x = np.asarray(x)
+            extra = np.full((n - x.shape[0], *x.shape[1:]), value, np.float32)
+            return np.concatenate([x, extra]).astype(np.float32)
+
+        self._a = jnp.asarray(np.stack([pad(p._a, self.FAR) for p in paths]))
+        self._ab = jnp.asarray(np.stack([pad(p._ab, 0.0) for p in paths]))
+        self._len = jnp.asarray(np.stack([pad(p._len, 1.0) for p in paths]))
+        self._s0 = jnp.asarray(np.stack([pad(p._s0, 0.0) for p in paths]))
+        self.target_arc = jnp.asarray([p.target_arc for p in paths], jnp.float32)
+
+    def distance(self, p: jax.Array, k: jax.Array) -> jax.Array:
+        """Geodesic distance (m) of ``p`` (3,) to the target along path ``k``."""
+        a, ab, length = self._a[k], self._ab[k], self._len[k]
+        t = jnp.clip(jnp.sum((p - a) * ab, axis=1) / jnp.maximum(length**2, 1e-18), 0.0, 1.0)
+        d = jnp.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+        i = jnp.argmin(d)
+        return jnp.abs(self.target_arc[k] - (self._s0[k][i] + t[i] * length[i])) + d[i]

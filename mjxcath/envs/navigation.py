@@ -8,6 +8,7 @@
 | termination | success (d <= delta), or a diverged simulation (non-finite state; the env is reset and counted) |
 | truncation | ``max_episode_steps`` control steps (kept apart from termination in ``info["truncation"]``) |
 | reset | catheter straight, slider at 0, insertion point displaced uniformly inside a ball of radius ``insertion_noise`` (from the PRNG key) |
+| phantom pool | ``arch_pool`` / ``arch_pool_extra``: every reset draws one of several arches (``info["arch"]``, ``metrics["arch"]``); the state observation's target, the reward, the lumen test, the shaping path and the image background are that arch's |
 
 Physics backends (``impl``, ``mjxcath.sim.backends``): MuJoCo C over the whole batch through one host callback
 (``"c"``, the default on a CPU), MuJoCo Warp (``"warp"``, the default on a GPU) or MJX's JAX pipeline (``"jax"``);
@@ -33,11 +34,12 @@ import mujoco
 import numpy as np
 
 from mjxcath.envs.base import Env, State
-from mjxcath.envs.geodesic import GeodesicPath
+from mjxcath.envs.geodesic import GeodesicPath, GeodesicPaths
 from mjxcath.sim.backends import Readout, make_backend
 from mjxcath.sim.catheter import CatheterConfig
 from mjxcath.sim.phantoms import Phantom, get_phantom
 from mjxcath.sim.physics import IMPLS, PhysicsConfig
+from mjxcath.sim.pool import POOL_VIEW, PhantomPool, build_pool, sample_arches
 from mjxcath.sim.presets import TRAINING_DEFAULT, get_sim_preset
 from mjxcath.sim.scene import Scene, build_scene
 
@@ -108,6 +110,21 @@ class NavConfig:
     the paper's reward, eq. (1). Eq. (1) is always reported as ``metrics["reward/eq1"]``."""
     shaping_gamma: float = 0.99
     """The gamma of the shaping term (the learner's discount keeps it policy-invariant)."""
+    arch_pool: int = 0
+    """> 0: instead of ``phantom``, a pool of this many procedural arches (``mjxcath.sim.pool.sample_arches``:
+    types ``arch_pool_types``, drawn from ``arch_pool_seed``), one of them drawn at random at every reset; the
+    top camera frames ``mjxcath.sim.pool.POOL_VIEW``, a box holding every arch the sampler draws. 0: ``phantom``
+    alone (unless ``arch_pool_extra`` names some)."""
+    arch_pool_seed: int = 0
+    """Seed of the pool's arches: another seed gives held-out arches."""
+    arch_pool_types: tuple[int, ...] = (1, 2)
+    """Arch types (1, 2, 3) the pool's arches are drawn from."""
+    arch_pool_extra: tuple[str, ...] = ()
+    """Registered arches added to the pool after the sampled ones, e.g. ``arch1 arch2``: those arches under the
+    pool's camera (with ``arch_pool=0``: a pool of these alone)."""
+    pool_view: str | None = None
+    """The camera of a pool: None frames ``POOL_VIEW``; a registered phantom's name frames that phantom as its
+    own env does (a policy trained on ``arch1`` sees a pool at the scale it was trained at)."""
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -143,6 +160,55 @@ class NavConfig:
         )
         need(self.shaping >= 0, f"shaping must be >= 0 (1/m), got {self.shaping}")
         need(0 < self.shaping_gamma <= 1, f"shaping_gamma must be in (0, 1], got {self.shaping_gamma}")
+        need(
+            self.arch_pool >= 0,
+            f"arch_pool must be >= 0 (arches in the pool; 0: no pool), got {self.arch_pool}",
+        )
+        need(
+            len(self.arch_pool_types) > 0 and set(self.arch_pool_types) <= {1, 2, 3},
+            f"arch_pool_types must be a non-empty subset of (1, 2, 3), got {self.arch_pool_types}",
+        )
+        need(
+            self.pool_view is None or self.pooled,
+            f"pool_view applies to a phantom pool (arch_pool > 0 or arch_pool_extra); got {self.pool_view!r}",
+        )
+
+    @property
+    def pooled(self) -> bool:
+        """Whether this env draws its phantom from a pool."""
+        return self.arch_pool > 0 or len(self.arch_pool_extra) > 0
+
+
+def pool_phantoms(config: NavConfig) -> list[Phantom]:
+    """The phantoms of ``config``'s pool: ``arch_pool`` sampled arches, then the ``arch_pool_extra`` ones."""
+    sampled = (
+        sample_arches(config.arch_pool, config.arch_pool_seed, config.arch_pool_types)
+        if config.arch_pool
+        else []
+    )
+    return sampled + [get_phantom(name) for name in config.arch_pool_extra]
+
+
+def pool_view(name: str | None) -> tuple[np.ndarray, np.ndarray]:
+    """The box a pool's camera frames: ``POOL_VIEW`` (None), or the visual extent of the phantom ``name``."""
+    if name is None:
+        return POOL_VIEW
+    phantom = get_phantom(name)
+    if phantom.camera_pos is not None:
+        raise ValueError(f"pool_view {name!r}: a phantom with its own camera_pos cannot frame a pool")
+    v = phantom.visual_vertices
+    return v.min(axis=0), v.max(axis=0)
+
+
+def lumen_segments(phantom: Phantom) -> tuple[np.ndarray, np.ndarray] | None:
+    """The phantom's lumen (or, without one, centerline) segments (S, 2, 3) and radii (S,); None without
+    either."""
+    segs, rads = [], []
+    for cl in (phantom.lumen or phantom.centerlines).values():
+        cl = np.asarray(cl, float)
+        segs.append(np.stack([cl[:-1, :3], cl[1:, :3]], axis=1))
+        rads.append(0.5 * (cl[:-1, 3] + cl[1:, 3]))
+    return (np.concatenate(segs), np.concatenate(rads)) if segs else None
 
 
 class CatheterNavigation(Env):
@@ -173,42 +239,87 @@ class CatheterNavigation(Env):
         )
         sim_cath, sim_phys = get_sim_preset(config.sim)
         cath = catheter if catheter is not None else sim_cath
-        phan = phantom if phantom is not None else get_phantom(config.phantom)
         phys = physics if physics is not None else sim_phys
         capacity = {
             k: getattr(config, k) for k in ("naconmax_per_env", "njmax") if getattr(config, k) is not None
         }
         if capacity:
             phys = dataclasses.replace(phys, **capacity)
+        self.pool: PhantomPool | None = None
+        if config.pooled:
+            if phantom is not None:
+                raise ValueError(
+                    "a phantom pool (arch_pool, arch_pool_extra) draws its own phantoms: pass no phantom"
+                )
+            self.pool = build_pool(cath, pool_phantoms(config), phys, pool_view(config.pool_view))
+            phan = self.pool.scene.phantom
+        else:
+            phan = phantom if phantom is not None else get_phantom(config.phantom)
         self.target_name = config.target if config.target is not None else next(iter(phan.targets))
         phan.target(self.target_name)  # clear error for an unknown target
-        self.scene: Scene = build_scene(cath, phan, phys)
+        self.scene: Scene = self.pool.scene if self.pool is not None else build_scene(cath, phan, phys)
         m = self.scene.model
         self.mj_model = m
-        self.physics = make_backend(self.scene, config.impl, config.num_envs, config.num_threads)
+        self.physics = make_backend(
+            self.scene, config.impl, config.num_envs, config.num_threads, pool=self.pool
+        )
         self.impl: str = self.physics.impl
         self._initial = jax.tree.map(jnp.asarray, self.physics.initial_readout())
         self._mocap0 = jnp.asarray(
             mujoco.MjData(m).mocap_pos, jnp.float32
         )  # the model's mocap body positions
-        self._target = jnp.asarray(m.site_pos[self.scene.target_sites[self.target_name]], jnp.float32)
-        # lumen centerlines (all branches) for the outside-lumen check: segments (S, 2, 3) and radii (S,)
-        segs, rads = [], []
-        for cl in (phan.lumen or phan.centerlines).values():
-            cl = np.asarray(cl, float)
-            segs.append(np.stack([cl[:-1, :3], cl[1:, :3]], axis=1))
-            rads.append(0.5 * (cl[:-1, 3] + cl[1:, 3]))
-        self._lumen_segments = jnp.asarray(np.concatenate(segs), jnp.float32) if segs else None
-        self._lumen_radii = jnp.asarray(np.concatenate(rads), jnp.float32) if rads else None
+        scenes = self.pool.scenes if self.pool is not None else (self.scene,)
+        # per phantom (one without a pool): target (K, 3), lumen segments (K, S, 2, 3) and radii (K, S) for the
+        # outside-lumen check (padding: far segments of radius -1, which never hold a point), target centerline
+        self._targets = jnp.asarray(
+            np.stack([sc.model.site_pos[sc.target_sites[self.target_name]] for sc in scenes]), jnp.float32
+        )
+        self._target = self._targets[0]
+        lumens = [lumen_segments(sc.phantom) for sc in scenes]
+        if lumens[0] is None:
+            self._lumen_segments = self._lumen_radii = None
+        else:
+            n = max(len(r) for _, r in lumens)
+            self._lumen_segments = jnp.asarray(
+                np.stack(
+                    [np.pad(sg, ((0, n - len(sg)), (0, 0), (0, 0)), constant_values=1e3) for sg, _ in lumens]
+                ),
+                jnp.float32,
+            )
+            self._lumen_radii = jnp.asarray(
+                np.stack([np.pad(r, (0, n - len(r)), constant_values=-1.0) for _, r in lumens]), jnp.float32
+            )
         # the target's centerline, for the geodesic distance of the shaping potential
-        path = phan.centerlines.get(self.target_name)
-        self._path = None if path is None else GeodesicPath(np.asarray(path)[:, :3], np.asarray(self._target))
-        if config.shaping > 0 and self._path is None:
+        paths = [sc.phantom.centerlines.get(self.target_name) for sc in scenes]
+        self._path = (
+            None if paths[0] is None else GeodesicPath(np.asarray(paths[0])[:, :3], np.asarray(self._target))
+        )
+        if config.shaping > 0 and any(p is None for p in paths):
             raise ValueError(
                 f"NavConfig.shaping needs a centerline to the target {self.target_name!r}; phantom {phan.name!r} "
                 f"has centerlines for {sorted(phan.centerlines)}; pass shaping=0 to train on eq. (1) alone"
             )
+        self._paths = (
+            None
+            if any(p is None for p in paths)
+            else GeodesicPaths(
+                [
+                    GeodesicPath(np.asarray(p)[:, :3], np.asarray(t))
+                    for p, t in zip(paths, self._targets, strict=True)
+                ]
+            )
+        )
         self._renderer = self.top_view_renderer() if config.obs_type in ("pixels", "both") else None
+        self._backgrounds = None
+        if self._renderer is not None and self.pool is not None:
+            self._backgrounds = jnp.asarray(
+                np.stack(
+                    [
+                        self._renderer.background_of(sc.phantom.visual_vertices, sc.phantom.visual_faces)
+                        for sc in scenes
+                    ]
+                )
+            )
 
     # ------------------------------------------------------------------ contract
     @property
@@ -247,19 +358,34 @@ class CatheterNavigation(Env):
 
     @property
     def target_pos(self) -> jax.Array:
-        """Position of the target (3,)."""
+        """Position of the target (3,); a pool's: its first phantom's (per env: ``target_of(info["arch"])``)."""
         return self._target
+
+    def target_of(self, arch: jax.Array | None) -> jax.Array:
+        """The target (3,) of the pool's phantom ``arch`` (None: the env's one phantom)."""
+        return self._target if arch is None else self._targets[arch]
+
+    def _draw_arch(self, key: jax.Array) -> jax.Array | None:
+        """The pool phantom of an episode reset with ``key`` (None without a pool): uniform over the pool."""
+        if self.pool is None:
+            return None
+        return jax.random.randint(jax.random.fold_in(key, 1), (), 0, len(self.pool))
+
+    def _geodesic(self, point: jax.Array, arch: jax.Array | None) -> jax.Array:
+        """Geodesic distance of ``point`` to the target along the centerline of phantom ``arch``."""
+        return self._path.distance(point) if arch is None else self._paths.distance(point, arch)
 
     def reset(self, rng: jax.Array) -> State:
         """Straight catheter, slider at 0, insertion point displaced uniformly in a ball (deterministic per key)."""
         rng, k_reset, k_stagger = jax.random.split(rng, 3)
         mocap, qpos = self._initial_configuration(k_reset)
-        d = self.physics.reset(mocap, qpos)
+        arch = self._draw_arch(k_reset)
+        d = self.physics.reset(mocap, qpos, arch=arch)
         ro = self.physics.readout(d)
         zero = jnp.zeros((), jnp.float32)
-        metrics = self._metrics(ro, nan_actions=zero, diverged=zero, reward_success=zero)
+        metrics = self._metrics(ro, arch, nan_actions=zero, diverged=zero, reward_success=zero)
         metrics.update({"reward/distance": zero, "reward/eq1": zero, "reward/shaping": zero})
-        obs, render_state = self._observe(ro, None, jnp.zeros(self.action_size, jnp.float32))
+        obs, render_state = self._observe(ro, None, jnp.zeros(self.action_size, jnp.float32), arch)
         steps = jnp.zeros((), jnp.int32)
         if self.training and self.config.stagger_starts:
             steps = jax.random.randint(k_stagger, (), 0, self.episode_steps)
@@ -272,6 +398,8 @@ class CatheterNavigation(Env):
             "final_head": ro.head,
             "head": ro.head,
         }
+        if arch is not None:
+            info["arch"] = arch
         if render_state is not None:
             info["render_state"] = render_state
             info["final_render_state"] = render_state
@@ -282,19 +410,20 @@ class CatheterNavigation(Env):
         action = self._check_action(action)
         finite = jnp.all(jnp.isfinite(action))
         action = self.applied_action(action)
-        d = self.physics.step(state.data, action)
+        arch = state.info.get("arch")
+        d = self.physics.step(state.data, action, arch=arch)
         ro = self.physics.readout(d)
 
         diverged = ~ro.finite
         # head after this step, before any auto-reset (the last finite one if the step diverged)
         head = jnp.where(diverged, state.info["head"], ro.head)
-        dist = jnp.linalg.norm(head - self._target)
+        dist = jnp.linalg.norm(head - self.target_of(arch))
         success = (dist <= self.config.delta) & ~diverged
         eq1 = jnp.where(success, 10.0, -dist).astype(jnp.float32)  # the paper's reward, eq. (1)
         shaping = jnp.zeros((), jnp.float32)
         if self.config.shaping > 0:
-            phi_prev = -self._path.distance(state.info["head"])
-            phi = jnp.where(success, 0.0, -self._path.distance(head))  # a terminal state's potential is 0
+            phi_prev = -self._geodesic(state.info["head"], arch)
+            phi = jnp.where(success, 0.0, -self._geodesic(head, arch))  # a terminal state's potential is 0
             shaping = (self.config.shaping * (self.config.shaping_gamma * phi - phi_prev)).astype(jnp.float32)
         reward = eq1 + shaping
         steps = state.info["steps"] + 1
@@ -306,12 +435,12 @@ class CatheterNavigation(Env):
 
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         metrics = self._metrics(
-            ro, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
+            ro, arch, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
         )
         metrics["reward/distance"] = jnp.where(success, 0.0, eq1).astype(jnp.float32)
         metrics["reward/eq1"] = eq1
         metrics["reward/shaping"] = shaping
-        obs, render_state = self._observe(ro, state.info.get("render_state"), action)
+        obs, render_state = self._observe(ro, state.info.get("render_state"), action, arch)
         # a diverged state must not leak into observations: keep the last finite ones
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
 
@@ -331,13 +460,15 @@ class CatheterNavigation(Env):
         if not self.auto_reset:
             return State(data=d, obs=obs, reward=reward, done=f32(done), metrics=metrics, info=info)
         rng, k_reset = jax.random.split(state.info["rng"])
-        reset_data, reset_ro = self._autoreset_candidate(k_reset)
-        reset_obs, reset_render_state = self._observe(reset_ro, None, jnp.zeros_like(action))
+        reset_data, reset_ro, reset_arch = self._autoreset_candidate(k_reset)
+        reset_obs, reset_render_state = self._observe(reset_ro, None, jnp.zeros_like(action), reset_arch)
         data = self.physics.where(done, reset_data, d)
         next_obs = jax.tree.map(lambda r, o: jnp.where(done, r, o), reset_obs, obs)
         info["rng"] = rng
         info["steps"] = jnp.where(done, 0, steps).astype(jnp.int32)
         info["head"] = jnp.where(done, reset_ro.head, head)
+        if arch is not None:
+            info["arch"] = jnp.where(done, reset_arch, arch)
         if render_state is not None:
             info["render_state"] = jnp.where(done, reset_render_state, render_state)
         return State(data=data, obs=next_obs, reward=reward, done=f32(done), metrics=metrics, info=info)
@@ -378,8 +509,9 @@ class CatheterNavigation(Env):
         rotation = jax.random.uniform(k_rot, (), jnp.float32, -r, r)
         return mocap, self._initial.qpos.at[self.scene.rotator_qpos].set(rotation)
 
-    def _autoreset_candidate(self, key: jax.Array) -> tuple[Any, Readout]:
-        """(physics state, readout) of a new episode for auto-reset, without a per-env ``mj_forward``.
+    def _autoreset_candidate(self, key: jax.Array) -> tuple[Any, Readout, jax.Array | None]:
+        """(physics state, readout, pool phantom) of a new episode for auto-reset, without a per-env
+        ``mj_forward``.
 
         A reset catheter is the straight initial wire translated rigidly by the insertion offset and turned about
         its own axis by the initial rotation (which moves no capsule centre or axis of a straight wire), so its
@@ -393,11 +525,12 @@ class CatheterNavigation(Env):
         ro = self._initial.translated(offset)
         if qpos is not None:
             ro = ro.replace(qpos=qpos)
-        return self.physics.reset_unsettled(mocap, ro, qpos), ro
+        arch = self._draw_arch(k_reset)
+        return self.physics.reset_unsettled(mocap, ro, qpos, arch=arch), ro, arch
 
-    def state_observation(self, ro: Readout) -> jax.Array:
-        """State vector: qpos, qvel, head position, target position (float32)."""
-        return jnp.concatenate([ro.qpos, ro.qvel, ro.head, self._target]).astype(jnp.float32)
+    def state_observation(self, ro: Readout, arch: jax.Array | None = None) -> jax.Array:
+        """State vector: qpos, qvel, head position, target position (float32; a pool: phantom ``arch``'s)."""
+        return jnp.concatenate([ro.qpos, ro.qvel, ro.head, self.target_of(arch)]).astype(jnp.float32)
 
     def proprioception(self, ro: Readout, last_action: jax.Array) -> jax.Array:
         """Slider position (m), cos and sin of the rotation, last action (2): (5,) float32."""
@@ -407,14 +540,14 @@ class CatheterNavigation(Env):
             [ro.qpos[sc.slider_qpos], jnp.cos(rot), jnp.sin(rot), last_action[0], last_action[1]]
         ).astype(jnp.float32)
 
-    def _observe(self, ro: Readout, prev_render_state, last_action: jax.Array):
+    def _observe(self, ro: Readout, prev_render_state, last_action: jax.Array, arch: jax.Array | None = None):
         """Observation and (for pixels) the compact render state (frame_stack, n_caps, 6) float16."""
         if self._renderer is None:
-            return self.state_observation(ro), None
+            return self.state_observation(ro, arch), None
         render_state = self.render_state_of(ro, prev_render_state)
-        obs: Any = {"pixels": self.render_from_state(render_state)}
+        obs: Any = {"pixels": self.render_from_state(render_state, arch)}
         if self.config.obs_type == "both":
-            obs["state"] = self.state_observation(ro)
+            obs["state"] = self.state_observation(ro, arch)
         if self.config.proprio:
             obs["proprio"] = self.proprioception(ro, last_action)
         return (obs["pixels"] if len(obs) == 1 else obs), render_state
@@ -444,47 +577,53 @@ class CatheterNavigation(Env):
             min_radius_px=0.5 * self.config.min_wire_px,
         )
 
-    def render_from_state(self, render_state: jax.Array) -> jax.Array:
-        """uint8 (H, W, frame_stack) image from a compact render state (frame_stack, n_caps, 6)."""
+    def render_from_state(self, render_state: jax.Array, arch: jax.Array | None = None) -> jax.Array:
+        """uint8 (H, W, frame_stack) image from a compact render state (frame_stack, n_caps, 6), over the
+        background of the pool's phantom ``arch`` (None: the env's one phantom; a pool's first)."""
         if self._renderer is None:
             raise ValueError("render_from_state needs a pixel observation env (obs_type 'pixels' or 'both')")
-        target = self._target if self.config.draw_target else None
-        frames = jax.vmap(lambda s: self._renderer.draw(s, target_pos=target))(render_state)
+        target = self.target_of(arch) if self.config.draw_target else None
+        bg = None if self._backgrounds is None else self._backgrounds[0 if arch is None else arch]
+        frames = jax.vmap(lambda s: self._renderer.draw(s, target_pos=target, background=bg))(render_state)
         return jnp.moveaxis(frames, 0, -1)
 
-    def _metrics(self, ro: Readout, *, nan_actions, diverged, reward_success) -> dict[str, jax.Array]:
-        dist = jnp.linalg.norm(ro.head - self._target)
+    def _metrics(self, ro: Readout, arch, *, nan_actions, diverged, reward_success) -> dict[str, jax.Array]:
+        dist = jnp.linalg.norm(ro.head - self.target_of(arch))
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         bad = ~jnp.isfinite(dist)
-        return {
+        extra = {} if arch is None else {"arch": f32(arch)}
+        return extra | {
             "distance": f32(jnp.where(bad, 0.0, dist)),
             "success": f32((dist <= self.config.delta) & ~bad),
             "wall_force": f32(jnp.nan_to_num(ro.wall_force)),
             "max_contact_force": f32(jnp.nan_to_num(ro.max_contact_force)),
             "force_proxy": f32(jnp.nan_to_num(ro.force_proxy)),
             "num_contacts": f32(ro.num_contacts),
-            "head_outside_lumen": f32(self.outside_lumen(ro.head) & ~bad),
+            "head_outside_lumen": f32(self.outside_lumen(ro.head, arch) & ~bad),
             "contact_overflow": f32(ro.overflow),
             "nan_actions": nan_actions,
             "diverged": diverged,
             "reward/success": 10.0 * reward_success,
         }
 
-    def outside_lumen(self, point: jax.Array) -> jax.Array:
+    def outside_lumen(self, point: jax.Array, arch: jax.Array | None = None) -> jax.Array:
         """Whether ``point`` (3,) is farther from every lumen centerline segment than that segment's radius.
 
         The phantom's lumen segments (or, if it has none, its centerlines) define the lumen; a head outside it
         means the wire went through a wall or out of an open vessel end. False when the phantom has neither.
+        ``arch``: the pool's phantom (None: the env's one phantom; a pool's first).
         """
         if self._lumen_segments is None:
             return jnp.zeros((), bool)
-        a, b = self._lumen_segments[:, 0], self._lumen_segments[:, 1]
+        k = 0 if arch is None else arch
+        segs, radii = self._lumen_segments[k], self._lumen_radii[k]
+        a, b = segs[:, 0], segs[:, 1]
         ab = b - a
         t = jnp.clip(
             jnp.sum((point - a) * ab, axis=1) / jnp.maximum(jnp.sum(ab * ab, axis=1), 1e-18), 0.0, 1.0
         )
         dist = jnp.linalg.norm(point - (a + t[:, None] * ab), axis=1)
-        return jnp.all(dist > self._lumen_radii)
+        return jnp.all(dist > radii)
 
 
 _OBJECT_OVERRIDES = {"catheter_config": "catheter", "phantom_obj": "phantom", "physics_config": "physics"}

@@ -34,6 +34,7 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
     before the terminal one, see the module docstring), ``final_distance`` and ``min_distance`` (m),
     ``overflow_steps`` (steps with ``contact_overflow``), ``diverged`` (0/1), and where the env reports
     ``head_outside_lumen``: ``outside_lumen`` (0/1: > 0.5 on some step: the wire went through the vessel wall);
+    where it reports ``arch`` (a phantom pool): ``arch``, the index of the episode's arch in the pool;
     where the trajectory has ``actions``: ``action{j}_mean`` and ``action{j}_abs`` (mean over the episode's steps
     of action j and of its magnitude; for ``navigate`` j = 0 push (+) / pull (-), j = 1 rotate).
     """
@@ -84,6 +85,8 @@ def episode_metrics(traj: Trajectory, dt: float) -> dict[str, np.ndarray]:
         "overflow_steps": (af * m.get("contact_overflow", zeros)).sum(axis=1),
         "diverged": (np.where(a, m.get("diverged", zeros), 0.0) > 0.5).any(axis=1).astype(np.float64),
     }
+    if "arch" in m:  # a phantom pool: the episode's arch (the same at every step of an episode)
+        out["arch"] = np.asarray(m["arch"])[:, 0].astype(np.float64)
     if "head_outside_lumen" in m:  # envs without a lumen (probes) have no such column
         out["outside_lumen"] = (
             (np.where(a, m["head_outside_lumen"], 0.0) > 0.5).any(axis=1).astype(np.float64)
@@ -107,10 +110,20 @@ def _mean_std(x: np.ndarray) -> dict[str, float | None]:
 
 def summarize(ep: dict[str, np.ndarray]) -> dict[str, Any]:
     """Mean +- std over episodes of every per-episode metric (NaNs skipped: ``time_to_target`` is over the
-    successful episodes only), plus ``success_rate`` (%) and ``episodes``."""
+    successful episodes only), plus ``success_rate`` (%) and ``episodes``; with ``arch`` (a phantom pool),
+    ``by_arch``: arch index -> ``{"episodes", "success_rate"}`` over that arch's episodes."""
     out: dict[str, Any] = {k: _mean_std(v) for k, v in ep.items()}
     out["success_rate"] = 100.0 * float(np.mean(ep["success"]))
     out["episodes"] = int(len(ep["success"]))
+    if "arch" in ep:
+        arch = ep["arch"].astype(int)
+        out["by_arch"] = {
+            int(a): {
+                "episodes": int((arch == a).sum()),
+                "success_rate": 100.0 * float(ep["success"][arch == a].mean()),
+            }
+            for a in np.unique(arch)
+        }
     return out
 
 

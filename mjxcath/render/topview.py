@@ -314,13 +314,9 @@ class TopViewRenderer:
         h, w = config.height, config.width
         if verts is not None and len(faces):
             self.vessel_mask = rasterize_triangles(self.camera, verts, faces, supersample=1) > 0.5
-            cov = rasterize_triangles(self.camera, verts, faces, supersample=config.background_supersample)
         else:
             self.vessel_mask = np.zeros((h, w), bool)
-            cov = np.zeros((h, w), np.float32)
-        self.background = (config.surround_level + (config.lumen_level - config.surround_level) * cov).astype(
-            np.float32
-        )
+        self.background = self.background_of(verts, faces)
 
         # origin of the compact render state: the point on the view axis at the scene's mean depth
         data = mujoco.MjData(model)
@@ -471,18 +467,37 @@ class TopViewRenderer:
             alpha = (dist < cfg.target_radius_px).astype(jnp.float32)
         return jnp.where(depth > 0, alpha, 0.0)
 
-    def draw(self, render_state: jax.Array, target_pos: jax.Array | None = None) -> jax.Array:
+    def background_of(self, verts: np.ndarray | None, faces: np.ndarray | None) -> np.ndarray:
+        """(H, W) float32 grey levels of a vessel surface (``verts`` (V, 3), ``faces`` (F, 3)) seen by this
+        renderer's camera: the lumen level inside, the surround level outside; uniform without a surface."""
+        cfg = self.config
+        if verts is not None and faces is not None and len(faces):
+            cov = rasterize_triangles(
+                self.camera, np.asarray(verts), np.asarray(faces), supersample=cfg.background_supersample
+            )
+        else:
+            cov = np.zeros((cfg.height, cfg.width), np.float32)
+        return (cfg.surround_level + (cfg.lumen_level - cfg.surround_level) * cov).astype(np.float32)
+
+    def draw(
+        self,
+        render_state: jax.Array,
+        target_pos: jax.Array | None = None,
+        background: jax.Array | None = None,
+    ) -> jax.Array:
         """The image: background, then the target marker (if given), then the catheter on top.
 
         Args:
           render_state: (n_caps, 6) from ``render_state``.
           target_pos: optional (3,) world position of the target marker.
+          background: (H, W) grey levels in place of ``self.background`` (another vessel under the same camera,
+            ``background_of``).
 
         Returns:
           (H, W) uint8 greyscale image, row 0 at the top (as MuJoCo's ``Renderer.render``).
         """
         cfg = self.config
-        img = jnp.asarray(self.background)
+        img = jnp.asarray(self.background if background is None else background)
         if target_pos is not None:
             a = self.target_coverage(target_pos)
             img = img + (cfg.target_level - img) * a

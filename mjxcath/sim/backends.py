@@ -7,11 +7,16 @@ renderer and learners run on all three. Every backend method is pure and jittabl
 
 | method | what |
 |---|---|
-| ``reset(mocap_pos, qpos)`` | physics state of a fresh episode (joints at ``qpos``, None: the model's ``qpos0``), kinematics computed (``mj_forward``) |
-| ``reset_unsettled(mocap_pos, readout, qpos)`` | the same without kinematics, for the auto-reset inside ``step``: ``readout`` is the env's (the initial readout translated by the insertion offset) |
-| ``step(data, ctrl)`` | ``substeps`` physics steps with the same control |
+| ``reset(mocap_pos, qpos, arch)`` | physics state of a fresh episode (joints at ``qpos``, None: the model's ``qpos0``), kinematics computed (``mj_forward``) |
+| ``reset_unsettled(mocap_pos, readout, qpos, arch)`` | the same without kinematics, for the auto-reset inside ``step``: ``readout`` is the env's (the initial readout translated by the insertion offset) |
+| ``step(data, ctrl, arch)`` | ``substeps`` physics steps with the same control |
 | ``readout(data)`` | the ``Readout`` of a state |
 | ``where(mask, a, b)`` | ``a`` where ``mask`` else ``b`` (auto-reset) |
+
+With a ``PhantomPool`` (``mjxcath.sim.pool``) a backend steps each env in the pool's phantom ``arch`` (an int32
+index per env; None without a pool): MJX sets the wall rows of its model per env, MuJoCo C steps the env with
+that phantom's ``MjModel``. MuJoCo Warp computes the poses of the world's own geoms (the walls) once, in the
+data it starts from, so the MJX backend also writes the phantom's wall poses into every reset state.
 
 Backends: ``MJXBackend`` here, ``mjxcath.sim.mujoco_c.CBackend``; ``make_backend(scene, impl, num_envs)``.
 """
@@ -27,6 +32,7 @@ from mujoco import mjx
 
 from mjxcath.sim import contacts, mass_matrix
 from mjxcath.sim.physics import IMPLS, check_backend
+from mjxcath.sim.pool import PhantomPool
 from mjxcath.sim.scene import Scene
 
 
@@ -69,7 +75,7 @@ class Readout:
 class MJXBackend:
     """MJX physics (``impl="jax"`` or ``"warp"``); the physics state is an ``mjx.Data``."""
 
-    def __init__(self, scene: Scene, impl: str, num_envs: int = 1) -> None:
+    def __init__(self, scene: Scene, impl: str, num_envs: int = 1, pool: PhantomPool | None = None) -> None:
         phys = scene.physics
         check_backend(
             phys, impl, has_mesh_walls=bool(scene.phantom.meshes), requires_impl=scene.phantom.requires_impl
@@ -86,37 +92,76 @@ class MJXBackend:
         contacts.check_mjx_fields(self._data0, impl)
         self._walls = contacts.WallRange.of(scene.wall_geoms)
         self._mount_body = m.body_mocapid.tolist().index(scene.mount_mocap)
+        self._pool_fields = self._wall_pose = None
+        if pool is not None:  # (K, ...) in the MJX model's layout of each field
+            self._pool_fields = {
+                f: jnp.asarray(v).reshape((len(pool), *getattr(self.mjx_model, f).shape))
+                for f, v in pool.fields.items()
+            }
+            walls = scene.wall_geoms
+            poses = []
+            for sc in pool.scenes:  # the world-frame wall poses of each phantom
+                dk = mujoco.MjData(sc.model)
+                mujoco.mj_kinematics(sc.model, dk)
+                poses.append((dk.geom_xpos[walls], dk.geom_xmat[walls]))
+            self._wall_pose = (
+                jnp.asarray(np.stack([p for p, _ in poses]), self._data0.geom_xpos.dtype),
+                jnp.asarray(np.stack([x for _, x in poses]), self._data0.geom_xmat.dtype).reshape(
+                    (len(pool), len(walls), *self._data0.geom_xmat.shape[1:])
+                ),
+            )
 
-    def _model_for(self, d: mjx.Data) -> mjx.Model:
-        """The MJX model for this env's insertion point.
+    def _model_for(self, d: mjx.Data, arch: jax.Array | None = None) -> mjx.Model:
+        """The MJX model for this env's insertion point and phantom.
 
         MuJoCo C and MJX-warp move the children of a mocap body with ``mocap_pos``; MJX ``impl="jax"`` only moves
         the mocap body itself, so there the mount's ``body_pos`` model field is set per env (a batched model leaf
-        under vmap).
+        under vmap). With a pool, the wall geoms' fields are those of the pool's phantom ``arch``.
         """
+        mx = self.mjx_model
+        if self._pool_fields is not None:
+            if arch is None:
+                raise ValueError("a backend with a phantom pool needs the env's arch index")
+            mx = mx.replace(**{f: v[arch] for f, v in self._pool_fields.items()})
         if self.impl != "jax":
-            return self.mjx_model
-        pos = d.mocap_pos[self.scene.mount_mocap].astype(self.mjx_model.body_pos.dtype)
-        return self.mjx_model.replace(body_pos=self.mjx_model.body_pos.at[self._mount_body].set(pos))
+            return mx
+        pos = d.mocap_pos[self.scene.mount_mocap].astype(mx.body_pos.dtype)
+        return mx.replace(body_pos=mx.body_pos.at[self._mount_body].set(pos))
 
     def reset_unsettled(
-        self, mocap_pos: jax.Array, readout: Readout | None = None, qpos: jax.Array | None = None
+        self,
+        mocap_pos: jax.Array,
+        readout: Readout | None = None,
+        qpos: jax.Array | None = None,
+        arch: jax.Array | None = None,
     ) -> mjx.Data:
         """Initial state with the mount at ``mocap_pos`` (nmocap, 3) and joints at ``qpos`` (None: ``qpos0``),
-        no kinematics (the next ``mjx.step`` computes them; ``readout`` is not needed)."""
+        in the pool's phantom ``arch``, no kinematics (the next ``mjx.step`` computes them; ``readout`` is not
+        needed)."""
         del readout
         d = self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
+        if self._wall_pose is not None:
+            if arch is None:
+                raise ValueError("a backend with a phantom pool needs the env's arch index")
+            w = self.scene.wall_geoms
+            lo, hi = int(w[0]), int(w[-1]) + 1
+            d = d.replace(
+                geom_xpos=d.geom_xpos.at[lo:hi].set(self._wall_pose[0][arch]),
+                geom_xmat=d.geom_xmat.at[lo:hi].set(self._wall_pose[1][arch]),
+            )
         return d if qpos is None else d.replace(qpos=qpos.astype(d.qpos.dtype))
 
-    def reset(self, mocap_pos: jax.Array, qpos: jax.Array | None = None) -> mjx.Data:
-        """Initial state with kinematics."""
-        d = self.reset_unsettled(mocap_pos, qpos=qpos)
-        return mjx.forward(self._model_for(d), d)
+    def reset(
+        self, mocap_pos: jax.Array, qpos: jax.Array | None = None, arch: jax.Array | None = None
+    ) -> mjx.Data:
+        """Initial state with kinematics (in the pool's phantom ``arch``)."""
+        d = self.reset_unsettled(mocap_pos, qpos=qpos, arch=arch)
+        return mjx.forward(self._model_for(d, arch), d)
 
-    def step(self, d: mjx.Data, ctrl: jax.Array) -> mjx.Data:
-        """``substeps`` physics steps with control ``ctrl``."""
+    def step(self, d: mjx.Data, ctrl: jax.Array, arch: jax.Array | None = None) -> mjx.Data:
+        """``substeps`` physics steps with control ``ctrl`` (in the pool's phantom ``arch``)."""
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
-        mx = self._model_for(d)
+        mx = self._model_for(d, arch)
         d, _ = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=self.scene.physics.substeps)
         return d
 
@@ -181,13 +226,20 @@ def default_impl() -> str:
     return "warp" if jax.default_backend() == "gpu" else "c"
 
 
-def make_backend(scene: Scene, impl: str | None, num_envs: int = 1, num_threads: int | None = None):
-    """The physics backend for ``impl`` (None: ``default_impl()``)."""
+def make_backend(
+    scene: Scene,
+    impl: str | None,
+    num_envs: int = 1,
+    num_threads: int | None = None,
+    pool: PhantomPool | None = None,
+):
+    """The physics backend for ``impl`` (None: ``default_impl()``); ``pool``: step envs in its phantoms
+    (``scene`` is then ``pool.scene``)."""
     impl = default_impl() if impl is None else impl
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {IMPLS} (or None to choose), got {impl!r}")
     if impl == "c":
         from mjxcath.sim.mujoco_c import CBackend
 
-        return CBackend(scene, num_threads=num_threads)
-    return MJXBackend(scene, impl, num_envs)
+        return CBackend(scene, num_threads=num_threads, pool=pool)
+    return MJXBackend(scene, impl, num_envs, pool=pool)

@@ -13,6 +13,9 @@ learners treat it as any other pytree. The insertion point (``mocap_pos``) and t
 
 MuJoCo's automatic reset on a bad acceleration is switched off on the backend's own copy of the model
 (``mjDSBL_AUTORESET``), so a diverging state shows as non-finite, as under MJX, and the env resets it.
+
+With a ``PhantomPool`` the stepper holds one model per phantom (same layout, so one ``MjData`` per thread serves
+them all) and steps each env with the model of its ``arch`` index, passed beside the state.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from flax import struct
 
 from mjxcath.sim.backends import Readout, readout_of_mjdata
 from mjxcath.sim.contacts import WallRange, wall_contacts_c
+from mjxcath.sim.pool import PhantomPool
 from mjxcath.sim.scene import Scene
 
 #: MuJoCo state saved per env: the full physics state and the solver's warm start.
@@ -82,13 +86,27 @@ def default_num_threads() -> int:
         return os.cpu_count() or 1
 
 
-class HostStepper:
-    """Steps batches of envs of one model with MuJoCo C on a thread pool (host side, NumPy in and out)."""
+def _stepper_model(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of ``model`` with MuJoCo's automatic reset switched off."""
+    model = copy.deepcopy(model)
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    return model
 
-    def __init__(self, scene: Scene, num_threads: int | None = None) -> None:
+
+class HostStepper:
+    """Steps batches of envs of one model (or of a pool's models) with MuJoCo C on a thread pool (host side,
+    NumPy in and out)."""
+
+    def __init__(self, scene: Scene, num_threads: int | None = None, pool: PhantomPool | None = None) -> None:
         self.scene = scene
-        self.model = copy.deepcopy(scene.model)
-        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        scenes = (scene,) if pool is None else pool.scenes
+        self.models = [_stepper_model(s.model) for s in scenes]
+        self.model = self.models[0]
+        sizes = {(m.nq, m.nv, m.ngeom, m.nbody, m.njmax, m.nconmax, m.narena) for m in self.models}
+        if len(sizes) != 1:
+            raise ValueError(
+                f"the pool's models differ in size (nq, nv, ngeom, nbody, njmax, nconmax, narena): {sizes}"
+            )
         self.num_threads = max(1, num_threads or default_num_threads())
         self.nstate = mujoco.mj_stateSize(self.model, STATE_SPEC)
         self.substeps = scene.physics.substeps
@@ -118,8 +136,8 @@ class HostStepper:
             "finite": np.empty((n,), bool),
         }
 
-    def _run_env(self, d: mujoco.MjData, i: int, state, mocap, ctrl, out, substeps: int) -> None:
-        m, sc = self.model, self.scene
+    def _run_env(self, d: mujoco.MjData, i: int, state, mocap, ctrl, out, substeps: int, arch=None) -> None:
+        m, sc = (self.model if arch is None else self.models[arch[i]]), self.scene
         mujoco.mj_setState(m, d, state[i], STATE_SPEC)
         d.mocap_pos[:] = mocap[i]
         if substeps:
@@ -141,11 +159,14 @@ class HostStepper:
         out["scalars"][i] = (force, max_force, count, float(overflow), np.linalg.norm(d.qfrc_constraint[:3]))
         out["finite"][i] = np.isfinite(out["state"][i]).all()
 
-    def run(self, state: np.ndarray, mocap: np.ndarray, ctrl: np.ndarray | None) -> dict[str, np.ndarray]:
+    def run(
+        self, state: np.ndarray, mocap: np.ndarray, ctrl: np.ndarray | None, arch: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
         """Step (``ctrl`` given: ``substeps`` steps) or only ``mj_forward`` (``ctrl`` None) every env.
 
         Args:
-          state: (N, nstate) float64 states; mocap: (N, nmocap, 3); ctrl: (N, nu) or None.
+          state: (N, nstate) float64 states; mocap: (N, nmocap, 3); ctrl: (N, nu) or None; arch: (N,) index of
+            each env's model in a pool (None: the one model).
         Returns:
           ``state`` (N, nstate) float64 and the readout arrays (``qpos`` ... ``finite``), see ``_outputs``.
         """
@@ -155,7 +176,7 @@ class HostStepper:
         with self._lock:
             if self._pool is None or n == 1:
                 for i in range(n):
-                    self._run_env(self._datas[0], i, state, mocap, ctrl, out, substeps)
+                    self._run_env(self._datas[0], i, state, mocap, ctrl, out, substeps, arch)
             else:
                 # each thread takes the next env as it finishes one (envs in contact step slower): no thread
                 # idles at the end of the batch while the other still has a fixed share left. Every env's
@@ -164,7 +185,7 @@ class HostStepper:
 
                 def work(k: int) -> None:
                     for i in todo:
-                        self._run_env(self._datas[k], i, state, mocap, ctrl, out, substeps)
+                        self._run_env(self._datas[k], i, state, mocap, ctrl, out, substeps, arch)
 
                 list(self._pool.map(work, range(min(n, self.num_threads))))
         return out
@@ -175,9 +196,10 @@ class CBackend:
 
     impl = "c"
 
-    def __init__(self, scene: Scene, num_threads: int | None = None) -> None:
+    def __init__(self, scene: Scene, num_threads: int | None = None, pool: PhantomPool | None = None) -> None:
         self.scene = scene
-        self.host = HostStepper(scene, num_threads)
+        self.pooled = pool is not None
+        self.host = HostStepper(scene, num_threads, pool)
         s0, mocap0 = self.host.initial_state()
         self._state0 = jnp.asarray(s0.view(np.uint32))
         self._mocap0 = jnp.asarray(mocap0, jnp.float32)
@@ -199,10 +221,15 @@ class CBackend:
         )
 
     # ------------------------------------------------------------------ host side
-    def _host(self, state: np.ndarray, mocap: np.ndarray, ctrl: np.ndarray | None):
+    def _host(
+        self, state: np.ndarray, mocap: np.ndarray, ctrl: np.ndarray | None, arch: np.ndarray | None = None
+    ):
         """Callback body: any leading batch dims (vmap's ``expand_dims``; unbatched inputs have size-1 dims)."""
         lead = np.broadcast_shapes(
-            state.shape[:-1], mocap.shape[:-2], () if ctrl is None else ctrl.shape[:-1]
+            state.shape[:-1],
+            mocap.shape[:-2],
+            () if ctrl is None else ctrl.shape[:-1],
+            () if arch is None else arch.shape,
         )
         n = int(np.prod(lead))
         s = np.ascontiguousarray(np.broadcast_to(state, (*lead, state.shape[-1]))).reshape(n, -1)
@@ -212,7 +239,8 @@ class CBackend:
             .astype(np.float64)
         )
         c = None if ctrl is None else np.broadcast_to(ctrl, (*lead, ctrl.shape[-1])).reshape(n, -1)
-        out = self.host.run(s.view(np.float64), mo, c)
+        a = None if arch is None else np.broadcast_to(arch, lead).reshape(n)
+        out = self.host.run(s.view(np.float64), mo, c, a)
         sc = out["scalars"]
         ro = Readout(
             qpos=out["qpos"],
@@ -230,12 +258,23 @@ class CBackend:
         ro = jax.tree.map(lambda x: x.reshape((*lead, *x.shape[1:])), ro)
         return out["state"].view(np.uint32).reshape((*lead, -1)), ro
 
-    def _call(self, state: jax.Array, mocap: jax.Array, ctrl: jax.Array | None):
+    def _call(
+        self, state: jax.Array, mocap: jax.Array, ctrl: jax.Array | None, arch: jax.Array | None = None
+    ):
         shapes = (jax.ShapeDtypeStruct(state.shape, jnp.uint32), self._readout_shape)
-        if ctrl is None:
-            fn = lambda s, mo: self._host(s, mo, None)  # noqa: E731
-            return jax.pure_callback(fn, shapes, state, mocap, vmap_method="expand_dims")
-        return jax.pure_callback(self._host, shapes, state, mocap, ctrl, vmap_method="expand_dims")
+        if self.pooled and arch is None:
+            raise ValueError("a backend with a phantom pool needs the env's arch index")
+        args = (
+            (state, mocap)
+            + (() if ctrl is None else (ctrl,))
+            + (() if arch is None else (arch.astype(jnp.int32),))
+        )
+
+        def fn(s, mo, *rest):
+            c = rest[0] if ctrl is not None else None
+            return self._host(s, mo, c, rest[-1] if arch is not None else None)
+
+        return jax.pure_callback(fn, shapes, *args, vmap_method="expand_dims")
 
     # ------------------------------------------------------------------ backend contract
     def _initial_state(self, qpos: jax.Array | None) -> jax.Array:
@@ -246,21 +285,32 @@ class CBackend:
         bits = f32_to_f64_bits(qpos).reshape(2 * nq)
         return self._state0.at[2 : 2 + 2 * nq].set(bits)  # mjSTATE_FULLPHYSICS: time, then qpos
 
-    def reset_unsettled(self, mocap_pos: jax.Array, readout: Readout, qpos: jax.Array | None = None) -> CData:
+    def reset_unsettled(
+        self,
+        mocap_pos: jax.Array,
+        readout: Readout,
+        qpos: jax.Array | None = None,
+        arch: jax.Array | None = None,
+    ) -> CData:
         """Initial state with the mount at ``mocap_pos`` (and joints at ``qpos``) without a host call;
-        ``readout`` (the initial readout moved to that configuration) stands in until the next step."""
+        ``readout`` (the initial readout moved to that configuration) stands in until the next step. The state
+        is the same in every phantom of a pool (``arch`` is not needed)."""
+        del arch
         state = self._initial_state(qpos)
         return CData(state=state, mocap_pos=mocap_pos.astype(jnp.float32), readout=readout)
 
-    def reset(self, mocap_pos: jax.Array, qpos: jax.Array | None = None) -> CData:
-        """Initial state with kinematics (``mj_forward`` on the host)."""
+    def reset(
+        self, mocap_pos: jax.Array, qpos: jax.Array | None = None, arch: jax.Array | None = None
+    ) -> CData:
+        """Initial state with kinematics (``mj_forward`` on the host, in the pool's phantom ``arch``)."""
         mocap_pos = mocap_pos.astype(jnp.float32)
-        state, ro = self._call(self._initial_state(qpos), mocap_pos, None)
+        state, ro = self._call(self._initial_state(qpos), mocap_pos, None, arch)
         return CData(state=state, mocap_pos=mocap_pos, readout=ro)
 
-    def step(self, d: CData, ctrl: jax.Array) -> CData:
-        """``substeps`` physics steps with control ``ctrl`` (one host callback for the whole vmapped batch)."""
-        state, ro = self._call(d.state, d.mocap_pos, ctrl.astype(jnp.float32))
+    def step(self, d: CData, ctrl: jax.Array, arch: jax.Array | None = None) -> CData:
+        """``substeps`` physics steps with control ``ctrl`` (one host callback for the whole vmapped batch), in
+        the pool's phantom ``arch``."""
+        state, ro = self._call(d.state, d.mocap_pos, ctrl.astype(jnp.float32), arch)
         return d.replace(state=state, readout=ro)
 
     @staticmethod

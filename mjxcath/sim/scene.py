@@ -56,16 +56,22 @@ class Scene:
     """The spec the model was compiled from (``spec.to_xml()`` gives the scene's MJCF)."""
 
 
+def view_camera_pos(lo: np.ndarray, hi: np.ndarray, fovy: float) -> np.ndarray:
+    """A top camera (looking down -z, field of view ``fovy`` degrees) above the box ``lo``-``hi``, high enough
+    for the box's whole x-y extent to fit the view."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)[:2].max() * 1.08
+    height = half / np.tan(np.deg2rad(fovy) / 2)
+    return np.array([centre[0], centre[1], hi[2] + height])
+
+
 def default_camera_pos(phantom: Phantom) -> np.ndarray:
-    """A top camera above the visual mesh, high enough for its whole x-y extent to fit the field of view."""
+    """The phantom's ``camera_pos``, else a top camera over its visual mesh (``view_camera_pos``)."""
     if phantom.camera_pos is not None:
         return np.asarray(phantom.camera_pos, float)
     v = phantom.visual_vertices
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo)[:2].max() * 1.08
-    height = half / np.tan(np.deg2rad(phantom.camera_fovy) / 2)
-    return np.array([centre[0], centre[1], hi[2] + height])
+    return view_camera_pos(v.min(axis=0), v.max(axis=0), phantom.camera_fovy)
 
 
 def add_phantom_visual(

@@ -1,0 +1,189 @@
+"""Phantom pools: one model layout for several arches, an env that draws one per episode.
+
+* the pool's scenes share every model field but the wall geoms' poses and sizes; padding is far away;
+* a pool env in arch k steps exactly as the env of arch k alone (MuJoCo C), and MuJoCo Warp with the pool's
+  batched model fields steps like MuJoCo C;
+* per-env targets, lumen, shaping path and image background are those of the env's arch.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjxcath
+from mjxcath.envs.expert import ScriptedExpert
+from mjxcath.envs.navigation import NavConfig
+from mjxcath.sim.phantoms import get_phantom
+from mjxcath.sim.pool import GEOM_FIELDS, PAD_DEPTH, POOL_VIEW, build_pool, sample_arches
+from mjxcath.sim.presets import get_sim_preset
+
+KW = dict(sim="nofluid_stiff", insertion_noise=0.0, obs_type="state")
+
+
+def keys_for_arches(env, archs, start=0):
+    """One reset key per wanted arch: the first keys (counting from ``start``) whose reset draws it."""
+    reset = jax.jit(env.reset)
+    out, i = [], start
+    for a in archs:
+        while int(reset(jax.random.PRNGKey(i)).info["arch"]) != a:
+            i += 1
+        out.append(jax.random.PRNGKey(i))
+        i += 1
+    return out
+
+
+def scripted(t):
+    """Push, then push while turning: the wire reaches the arch's walls."""
+    return np.array([1.0, 0.0 if t < 15 else 0.8], np.float32)
+
+
+def heads(env, key, steps, batch_keys=None):
+    """Heads (steps, 3) of one env (or (steps, E, 3) of a vmapped batch) under the scripted actions."""
+    if batch_keys is None:
+        reset, step = jax.jit(env.reset), jax.jit(env.step)
+        s = reset(key)
+    else:
+        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+        s = reset(jnp.stack(batch_keys))
+    out, forces = [], []
+    for t in range(steps):
+        a = jnp.asarray(scripted(t))
+        s = step(s, a if batch_keys is None else jnp.tile(a, (len(batch_keys), 1)))
+        out.append(np.asarray(s.info["final_head"]))
+        forces.append(np.asarray(s.metrics["wall_force"]))
+    return np.array(out), np.array(forces), s
+
+
+def test_pool_scenes_share_the_layout_but_the_walls():
+    cath, phys = get_sim_preset("tiny")
+    phantoms = sample_arches(2, seed=3) + [get_phantom("arch1")]
+    pool = build_pool(cath, phantoms, phys)
+    assert pool.names == ("pool3_0", "pool3_1", "arch1")
+    counts = [p.num_wall_geoms for p in phantoms]
+    walls = pool.scene.wall_geoms
+    assert len(walls) == max(counts)
+    for k, sc in enumerate(pool.scenes):
+        np.testing.assert_array_equal(sc.wall_geoms, walls)
+        # the padding capsules lie at PAD_DEPTH, the real walls near the arch
+        z = sc.model.geom_pos[walls, 2]
+        assert np.all(np.abs(z[: counts[k]]) < 0.1) and np.all(z[counts[k] :] == PAD_DEPTH)
+    other = pool.scene.catheter_geoms  # (the visual mesh geom, which never collides, differs too)
+    for f in GEOM_FIELDS:
+        v = pool.fields[f]
+        assert v.shape[0] == 3
+        np.testing.assert_array_equal(v[:, other], np.broadcast_to(v[0, other], v[:, other].shape))
+        assert not np.array_equal(v[0, walls], v[1, walls])
+    targets = pool.targets("bca")
+    np.testing.assert_allclose(targets[2], get_phantom("arch1").targets["bca"], atol=1e-7)
+    assert np.linalg.norm(targets[0] - targets[1]) > 1e-3
+
+
+def test_sampled_arches_lie_inside_the_pool_view():
+    lo, hi = POOL_VIEW
+    for p in sample_arches(12, seed=11, types=(1, 2, 3)) + [
+        get_phantom(n) for n in ("arch1", "arch2", "arch3")
+    ]:
+        v = p.visual_vertices
+        assert np.all(v.min(axis=0) >= lo) and np.all(v.max(axis=0) <= hi), p.name
+
+
+def test_pool_env_in_arch_k_steps_as_the_env_of_arch_k():
+    """MuJoCo C: the pool env's arch1 / arch2 episodes equal those of the arch1 / arch2 envs bit for bit."""
+    pool_env = mjxcath.make("navigate", impl="c", arch_pool_extra=("arch1", "arch2"), **KW)
+    keys = keys_for_arches(pool_env, [0, 1])
+    for arch, name, key in zip((0, 1), ("arch1", "arch2"), keys, strict=True):
+        single = mjxcath.make("navigate", impl="c", phantom=name, **KW)
+        hp, fp, sp = heads(pool_env, key, 40)
+        hs, fs, ss = heads(single, key, 40)
+        assert fs.max() > 0, "the scripted actions must touch the wall"
+        np.testing.assert_array_equal(hp, hs)
+        np.testing.assert_array_equal(fp, fs)
+        np.testing.assert_array_equal(sp.obs, ss.obs)  # the state observation carries this arch's target
+        assert int(sp.info["arch"]) == arch and float(sp.metrics["arch"]) == arch
+        np.testing.assert_array_equal(sp.reward, ss.reward)  # eq. (1) and the shaping of this arch
+
+
+def test_pool_warp_batched_model_matches_c():
+    """MuJoCo Warp with the pool's wall fields batched per env: two envs in two arches, like MuJoCo C."""
+    kw = dict(arch_pool=1, arch_pool_seed=5, arch_pool_extra=("arch2",), num_envs=2, **KW)
+    c_env = mjxcath.make("navigate", impl="c", **kw)
+    keys = keys_for_arches(c_env, [0, 1])
+    hc, fc, sc = heads(c_env, None, 30, batch_keys=keys)
+    w_env = mjxcath.make("navigate", impl="warp", **kw)
+    hw, fw, sw = heads(w_env, None, 30, batch_keys=keys)
+    np.testing.assert_array_equal(sc.info["arch"], [0, 1])
+    np.testing.assert_array_equal(sw.info["arch"], [0, 1])
+    assert fc[:, 0].max() > 0 and fc[:, 1].max() > 0, "both envs must touch their arch's wall"
+    err = np.linalg.norm(hc - hw, axis=-1)
+    assert err.max() < 2e-4, f"head: C vs Warp differ by up to {err.max():.2e} m"
+    # the two arches differ: the same actions take the heads to different places
+    assert np.linalg.norm(hc[-1, 0] - hc[-1, 1]) > 1e-3
+
+
+def test_pool_pixels_show_the_envs_arch():
+    env = mjxcath.make(
+        "navigate", impl="c", sim="tiny", arch_pool=2, arch_pool_seed=1, obs_type="pixels", image_size=64
+    )
+    keys = keys_for_arches(env, [0, 1])
+    s = jax.jit(jax.vmap(env.reset))(jnp.stack(keys))
+    r = env.top_view_renderer()
+    for k in (0, 1):
+        bg = r.background_of(
+            env.pool.scenes[k].phantom.visual_vertices, env.pool.scenes[k].phantom.visual_faces
+        )
+        img = np.asarray(s.obs["pixels"][k, :, :, 0], float)
+        wire = np.asarray(r.coverage(s.info["render_state"][k, 0])) > 0.01
+        np.testing.assert_allclose(img[~wire], np.round(bg[~wire]), atol=1)
+    assert np.mean(np.asarray(s.obs["pixels"][0]) != np.asarray(s.obs["pixels"][1])) > 0.02
+
+
+def test_pool_outside_lumen_and_shaping_are_per_arch():
+    env = mjxcath.make("navigate", impl="c", sim="tiny", arch_pool_extra=("arch1", "arch2"), obs_type="state")
+    a1, a2 = get_phantom("arch1"), get_phantom("arch2")
+    t1 = jnp.asarray(a1.targets["bca"], jnp.float32)
+    t2 = jnp.asarray(a2.targets["bca"], jnp.float32)
+    assert float(env._geodesic(t1, jnp.int32(0))) < 1e-3
+    assert float(env._geodesic(t2, jnp.int32(1))) < 1e-3
+    assert float(env._geodesic(t2, jnp.int32(0))) > 1e-3
+    # a point in arch1's BCA that arch2's lumen does not hold, and the other way round
+    for p, inside, outside in ((t1, 0, 1), (t2, 1, 0)):
+        assert not bool(env.outside_lumen(p, jnp.int32(inside)))
+        if bool(env.outside_lumen(p, jnp.int32(outside))):
+            return
+    pytest.fail("the two arches' lumens hold the same targets: pick arches that differ")
+
+
+def test_pool_config_errors():
+    with pytest.raises(ValueError, match="pool_view applies to a phantom pool"):
+        NavConfig(pool_view="arch1")
+    with pytest.raises(ValueError, match="arch_pool_types"):
+        NavConfig(arch_pool=2, arch_pool_types=(4,))
+    with pytest.raises(ValueError, match="arch_pool must be >= 0"):
+        NavConfig(arch_pool=-1)
+    env = mjxcath.make("navigate", impl="c", sim="tiny", arch_pool_extra=("arch1",), obs_type="state")
+    with pytest.raises(ValueError, match="draws its phantom from a pool"):
+        ScriptedExpert(env)
+    cath, phys = get_sim_preset("tiny")
+    tube = get_phantom("tube")
+    with pytest.raises(ValueError, match="share the insertion point"):
+        build_pool(cath, [get_phantom("arch1"), dataclasses.replace(tube, name="t")], phys)
+
+
+def test_pool_view_of_a_phantom_frames_it_as_its_own_env():
+    own = mjxcath.make("navigate", impl="c", sim="tiny", phantom="arch1", obs_type="pixels", image_size=64)
+    pooled = mjxcath.make(
+        "navigate",
+        impl="c",
+        sim="tiny",
+        arch_pool_extra=("arch1",),
+        pool_view="arch1",
+        obs_type="pixels",
+        image_size=64,
+    )
+    key = jax.random.PRNGKey(0)
+    np.testing.assert_array_equal(
+        jax.jit(own.reset)(key).obs["pixels"], jax.jit(pooled.reset)(key).obs["pixels"]
+    )
