@@ -4,13 +4,15 @@
 #   bash scripts/experiments.sh train     # ALGOS x PHANTOMS x SEEDS runs with the current defaults, one after another
 #   bash scripts/experiments.sh eval      # every run: 100 evaluation episodes from the same resets, then Table III
 #   bash scripts/experiments.sh ladder    # the pixel rungs of the learning ladder, side by side on one GPU
+#   bash scripts/experiments.sh generalise  # DDPG and PPO on a pool of sampled arches, then held-out arches
 # Settings (environment): RUNS (run folder, default runs), ALGOS (default "ddpg ppo"), PHANTOMS (default "arch1 arch2"),
 # SEEDS (default "0 1 2"), STEPS (env steps per run, default 600000), ENVS (default 1024), EXTRA (more
 # mjxcath-train flags; ladder: added to each new run, e.g. EXTRA="--tau 0.02" for DDPG rungs), OUT (bench output
 # folder, default results/bench_local), LIMIT (ladder: each run's
 # wall-clock allowance in s, --time-limit-s; a stopped run goes on from its checkpoint when the ladder is run again),
 # SEED (ladder: default 0), RUNGS (ladder: NAME or NAME:SEED tokens, see below; default
-# "ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2").
+# "ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2"), ARCHES (pool rungs: sampled training arches, default 32),
+# GEN_RUNS (generalise: more runs to evaluate on the held-out arches, e.g. the single-arch ladder runs).
 set -euo pipefail
 RUNS=${RUNS:-runs}
 export PYTHONUNBUFFERED=1
@@ -56,8 +58,10 @@ ladder)
   # ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started from the scripted
   # expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and behaviour
   # cloning") and main (the README's main job: `mjxcath-train --num-envs 1024`, the
-  # built-in defaults). Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
-  # the same resets (the asymmetric actor needs only the pixels env), and scripts/critic_check.py on each run.
+  # built-in defaults). PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at
+  # every reset. Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
+  # the same resets (the asymmetric actor needs only the pixels env; pool runs: `generalise` evaluates them), and
+  # scripts/critic_check.py on each run.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   mkdir -p "$RUNS/demos"
   ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000
@@ -73,6 +77,9 @@ ladder)
       mjxcath-train "$@" ${EXTRA:-} --seed "$seed" --runs-dir "$RUNS" --name "$name" --no-progress-bar "${limit[@]}"
     fi > "$RUNS/$name.log" 2>&1
   }
+  envflags() {  # the env of a phantom name; "pool": the training pool
+    if [ "$1" = pool ]; then echo "--env.arch-pool ${ARCHES:-32} --env.arch-pool-seed 0"; else echo "--env.phantom $1"; fi
+  }
   declare -A groups=()
   for token in ${RUNGS:-ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2}; do
     r=${token%%:*} seed=${SEED:-0} name=${token%%:*}
@@ -82,10 +89,12 @@ ladder)
     case $r in
     main) rung "$name" "$seed" ddpg --num-envs 1024 & ;;
     ddpg_asym_*)
-      rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --env.obs-type both \
+      # shellcheck disable=SC2046
+      rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") --env.obs-type both \
         --critic-network.obs-keys state proprio --actor-network.obs-keys pixels proprio &
       ;;
-    ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" & ;;
+    # shellcheck disable=SC2046
+    ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") & ;;
     ddpg_demos_*)
       # the scripted expert's demonstrations (recorded once per phantom), behaviour cloning on them, then DDPG
       # from pixels started from both: its actor from the clone, its replay from the demonstrations
@@ -101,7 +110,8 @@ ladder)
       ) &
       ;;
     ppo_pixels_*)
-      rung "$name" "$seed" ppo --env.phantom "$phantom" --num-envs 1024 --total-steps 3000000 --eval-every 500000 \
+      # shellcheck disable=SC2046
+      rung "$name" "$seed" ppo $(envflags "$phantom") --num-envs 1024 --total-steps 3000000 --eval-every 500000 \
         --eval-episodes 20 --eval-max-steps 600 &
       ;;
     *) echo "unknown rung $r" >&2 && exit 2 ;;
@@ -110,6 +120,7 @@ ladder)
   done
   wait
   for phantom in "${!groups[@]}"; do
+    [ "$phantom" = pool ] && continue  # `generalise` evaluates the pool runs
     # shellcheck disable=SC2086
     mjxcath-eval ${groups[$phantom]} --env.phantom "$phantom" --env.obs-type pixels --episodes 100 \
       --out "$RUNS/ladder_$phantom" &
@@ -124,8 +135,17 @@ ladder)
   done
   wait
   ;;
+generalise)
+  # docs/RESULTS.md "Generalisation": DDPG and PPO from pixels on a pool of ARCHES sampled arches (the ladder's
+  # ddpg_pixels_pool and ppo_pixels_pool rungs), then each of them and of GEN_RUNS on 20 held-out arches (seed
+  # 1000) and on arch1 / arch2 (scripts/generalisation.py: success per arch)
+  RUNGS="ddpg_pixels_pool ppo_pixels_pool" bash "$0" ladder
+  # shellcheck disable=SC2086
+  python scripts/generalisation.py "$RUNS/ddpg_pixels_pool" "$RUNS/ppo_pixels_pool" ${GEN_RUNS:-} \
+    --out "$RUNS/generalisation"
+  ;;
 *)
-  sed -n 2,10p "$0"
+  sed -n 2,13p "$0"
   exit 2
   ;;
 esac

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from mjxcath.algos.checkpoint import latest_checkpoint
+from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg import DDPGConfig
 from mjxcath.algos.ppo import PPOConfig
 from mjxcath.cli import export, train
@@ -172,7 +173,7 @@ def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) 
         sized.loop.num_envs == train.CPU_NUM_ENVS
         and sized.algo == args.algo
         and sized.env == args.env
-        and sized.loop.total_steps == 600_000
+        and sized.loop.total_steps == LoopConfig().total_steps
     )
     assert train.cpu_default(args, {"--num-envs"}) == args
     pixels = train.cpu_default(args, {"--env.obs-type"})  # an observation the user chose stays

@@ -24,8 +24,9 @@ class LoopConfig:
 
     seed: int = 0
     """PRNG seed; a run is deterministic for a seed."""
-    total_steps: int = 600_000
-    """Env steps to train for (rounded up to whole iterations); a resumed run may be given more to extend it."""
+    total_steps: int = 300_000
+    """Env steps to train for (rounded up to whole iterations); a resumed run may be given more to extend it.
+    The paper trained for 600k (``--total-steps 600000``: Table III's runs, ``scripts/experiments.sh train``)."""
     num_envs: int = 1024
     """Parallel environments stepped together."""
     num_devices: int = 1

@@ -348,6 +348,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.time() - t_start
     command = f"{PROG} " + " ".join(shlex.quote(a) for a in argv)
     arch = ARCH_NAMES.get(first.env.phantom, first.env.phantom)
+    if getattr(env, "pool", None) is not None:
+        arch = f"pool of {len(env.pool)}"
     common = {
         "command": command,
         "commit": git_commit(),

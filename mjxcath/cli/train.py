@@ -356,7 +356,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_run(run_dir, args.record())
     start = (latest_checkpoint(run_dir) or 0) if args.resume else 0
     provenance.record_start(run_dir, argv, start)
-    where = args.probe or json.dumps({k: getattr(args.env, k) for k in ("phantom", "target", "sim")})
+    keys = ("arch_pool", "arch_pool_seed", "arch_pool_extra") if args.env.pooled else ("phantom",)
+    where = args.probe or json.dumps({k: getattr(args.env, k) for k in (*keys, "target", "sim")})
     print(
         ("resuming " if args.resume else "")
         + f"{run_dir}: {args.algo_name} on {where}, {args.loop.num_envs} envs, {args.loop.total_steps} env steps"

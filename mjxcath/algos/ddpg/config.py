@@ -35,7 +35,7 @@ class DDPGConfig:
     """Discount."""
     n_step: int = 3
     """n of n-step returns (1 = one-step TD)."""
-    tau: float = 0.005
+    tau: float = 0.02
     """Polyak factor: target <- (1 - tau) target + tau online."""
     actor_lr: float = 3e-4
     """Adam learning rate of the actor."""
@@ -59,9 +59,9 @@ class DDPGConfig:
     """OU mean-reversion rate."""
     ou_dt: float = 0.01
     """OU time step."""
-    noise_std_final: float | None = None
+    noise_std_final: float | None = 0.05
     """Noise scale at the end of the linear noise schedule (None: constant ``noise_std``)."""
-    noise_decay_steps: int = 0
+    noise_decay_steps: int = 60_000
     """Env steps over which the noise scale goes linearly from ``noise_std`` to ``noise_std_final``."""
     twin_critics: bool = True
     """TD3's clipped double Q: two critics, the target is the smaller of their target values."""

@@ -1,0 +1,125 @@
+"""How policies do on arches they were not trained on: success per arch, held-out and named.
+
+    python scripts/generalisation.py runs/ddpg_pool runs/ddpg_pixels_arch1 runs/ddpg_pixels_arch2 --out runs/gen
+
+For every run (a run directory with ``policy.npz`` and ``config.json``), ``mjxcath-eval`` on
+  * ``heldout``: a pool of ``--heldout`` procedural arches drawn with ``--heldout-seed`` (never seen in training
+    if the seed differs from the training pool's), ``--episodes`` episodes, each on an arch drawn at random;
+  * ``named``: the registered arches ``--named`` (default arch1 arch2) as a pool, so each episode's arch is drawn;
+  * ``training`` (runs trained on a pool): their own training pool.
+A run trained on one phantom sees every pool through its own camera (``--env.pool-view PHANTOM``: the scale it was
+trained at); a run trained on a pool sees them through the pool's (``POOL_VIEW``). Writes ``OUT/<run>_<suite>.{json,md}``
+(``mjxcath-eval``'s files: ``per_episode["arch"]`` and ``summary["by_arch"]``) and ``OUT/generalisation.{md,json}``:
+per run and suite the success over all episodes, the mean, minimum and spread over arches, and every arch's rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from mjxcath.cli import evaluate  # noqa: E402
+
+
+def run_env(run: str) -> dict:
+    """The env config a run was trained on (its ``config.json``)."""
+    path = os.path.join(run, "config.json")
+    if not os.path.exists(path):
+        raise SystemExit(f"generalisation: {run} has no config.json (a run directory of mjxcath-train is expected)")
+    with open(path) as f:
+        return json.load(f)["env"]
+
+
+def suites(env: dict, args: argparse.Namespace) -> dict[str, list[str]]:
+    """Suite name -> the ``mjxcath-eval`` env flags of that suite for a run trained on ``env``."""
+    pooled = env.get("arch_pool", 0) > 0 or len(env.get("arch_pool_extra", ())) > 0
+    view = [] if pooled else ["--env.pool-view", env["phantom"]]
+    out = {
+        "heldout": ["--env.arch-pool", str(args.heldout), "--env.arch-pool-seed", str(args.heldout_seed)]
+        + ["--env.arch-pool-types", *map(str, args.types), "--env.arch-pool-extra", *view],
+        "named": ["--env.arch-pool", "0", "--env.arch-pool-extra", *args.named, *view],
+    }
+    if pooled:
+        out["training"] = []
+    return out
+
+
+def rates(result: dict) -> dict[str, float]:
+    """Arch name -> success % of one ``mjxcath-eval`` result."""
+    names = result["arches"]
+    return {names[int(k)]: v["success_rate"] for k, v in result["summary"]["by_arch"].items()}
+
+
+def table(rows: list[dict]) -> str:
+    head = "| run | trained on | suite | episodes | success % | over arches: mean / min / std | arches >= 90 % | per arch |"
+    lines = [head, "|" + "---|" * 8]
+    for r in rows:
+        v = np.array(list(r["by_arch"].values()))
+        per = ", ".join(f"{k} {x:.0f}" for k, x in r["by_arch"].items())
+        lines.append(
+            f"| {r['run']} | {r['trained_on']} | {r['suite']} | {r['episodes']} | {r['success_rate']:.0f} | "
+            f"{v.mean():.0f} / {v.min():.0f} / {v.std():.0f} | {(v >= 90).sum()} of {len(v)} | {per} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run directories (policy.npz and config.json)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--heldout", type=int, default=20, help="held-out arches (default 20)")
+    p.add_argument("--heldout-seed", type=int, default=1000, help="seed of the held-out arches (default 1000)")
+    p.add_argument("--types", type=int, nargs="+", default=[1, 2], help="arch types of the held-out pool")
+    p.add_argument("--named", nargs="+", default=["arch1", "arch2"], help="registered arches (default arch1 arch2)")
+    p.add_argument("--episodes", type=int, default=200, help="episodes per run and suite (default 200)")
+    p.add_argument("--max-steps", type=int, default=2000, help="episode limit (default 2000, the paper's)")
+    args = p.parse_args(argv)
+    if args.heldout < 1 or args.episodes < 1 or args.max_steps < 1:
+        raise SystemExit("generalisation: --heldout, --episodes and --max-steps must be >= 1")
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for run in args.runs:
+        env = run_env(run)
+        name = os.path.basename(os.path.normpath(run))
+        pooled = env.get("arch_pool", 0) > 0 or len(env.get("arch_pool_extra", ())) > 0
+        trained = (
+            f"pool of {env['arch_pool']} (seed {env['arch_pool_seed']})" + "".join(f" + {x}" for x in env["arch_pool_extra"])
+            if pooled
+            else env["phantom"]
+        )
+        for suite, flags in suites(env, args).items():
+            out = os.path.join(args.out, f"{name}_{suite}")
+            cmd = [run, *flags, "--episodes", str(args.episodes), "--max-steps", str(args.max_steps), "--out", out]
+            print(f"== {name} / {suite}: mjxcath-eval {' '.join(cmd)}", flush=True)
+            evaluate.main(cmd)
+            with open(out + ".json") as f:
+                res = json.load(f)
+            rows.append(
+                {
+                    "run": name,
+                    "trained_on": trained,
+                    "suite": suite,
+                    "episodes": res["episodes"],
+                    "success_rate": res["summary"]["success_rate"],
+                    "by_arch": rates(res),
+                    "command": "mjxcath-eval " + " ".join(cmd),
+                }
+            )
+    md = table(rows)
+    with open(os.path.join(args.out, "generalisation.md"), "w") as f:
+        f.write(md + "\n\nCommands:\n\n" + "\n".join(f"- `{r['command']}`" for r in rows) + "\n")
+    with open(os.path.join(args.out, "generalisation.json"), "w") as f:
+        json.dump(rows, f, indent=1)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
