@@ -22,17 +22,16 @@ import sys
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from mjxcath.cli import evaluate  # noqa: E402
+from mjxcath.cli import evaluate
 
 
 def run_env(run: str) -> dict:
     """The env config a run was trained on (its ``config.json``)."""
     path = os.path.join(run, "config.json")
     if not os.path.exists(path):
-        raise SystemExit(f"generalisation: {run} has no config.json (a run directory of mjxcath-train is expected)")
+        raise SystemExit(
+            f"generalisation: {run} has no config.json (a run directory of mjxcath-train is expected)"
+        )
     with open(path) as f:
         return json.load(f)["env"]
 
@@ -65,7 +64,7 @@ def table(rows: list[dict]) -> str:
         per = ", ".join(f"{k} {x:.0f}" for k, x in r["by_arch"].items())
         lines.append(
             f"| {r['run']} | {r['trained_on']} | {r['suite']} | {r['episodes']} | {r['success_rate']:.0f} | "
-            f"{v.mean():.0f} / {v.min():.0f} / {v.std():.0f} | {(v >= 90).sum()} of {len(v)} | {per} |"
+            f"{v.mean():.0f} / {v.min():.0f} / {v.std():.0f} | {(v >= 90).sum()} of {len(v)} drawn | {per} |"
         )
     return "\n".join(lines)
 
@@ -75,9 +74,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", help="run directories (policy.npz and config.json)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--heldout", type=int, default=20, help="held-out arches (default 20)")
-    p.add_argument("--heldout-seed", type=int, default=1000, help="seed of the held-out arches (default 1000)")
+    p.add_argument(
+        "--heldout-seed", type=int, default=1000, help="seed of the held-out arches (default 1000)"
+    )
     p.add_argument("--types", type=int, nargs="+", default=[1, 2], help="arch types of the held-out pool")
-    p.add_argument("--named", nargs="+", default=["arch1", "arch2"], help="registered arches (default arch1 arch2)")
+    p.add_argument(
+        "--named", nargs="+", default=["arch1", "arch2"], help="registered arches (default arch1 arch2)"
+    )
     p.add_argument("--episodes", type=int, default=200, help="episodes per run and suite (default 200)")
     p.add_argument("--max-steps", type=int, default=2000, help="episode limit (default 2000, the paper's)")
     args = p.parse_args(argv)
@@ -90,13 +93,23 @@ def main(argv: list[str] | None = None) -> int:
         name = os.path.basename(os.path.normpath(run))
         pooled = env.get("arch_pool", 0) > 0 or len(env.get("arch_pool_extra", ())) > 0
         trained = (
-            f"pool of {env['arch_pool']} (seed {env['arch_pool_seed']})" + "".join(f" + {x}" for x in env["arch_pool_extra"])
+            f"pool of {env['arch_pool']} (seed {env['arch_pool_seed']})"
+            + "".join(f" + {x}" for x in env["arch_pool_extra"])
             if pooled
             else env["phantom"]
         )
         for suite, flags in suites(env, args).items():
             out = os.path.join(args.out, f"{name}_{suite}")
-            cmd = [run, *flags, "--episodes", str(args.episodes), "--max-steps", str(args.max_steps), "--out", out]
+            cmd = [
+                run,
+                *flags,
+                "--episodes",
+                str(args.episodes),
+                "--max-steps",
+                str(args.max_steps),
+                "--out",
+                out,
+            ]
             print(f"== {name} / {suite}: mjxcath-eval {' '.join(cmd)}", flush=True)
             evaluate.main(cmd)
             with open(out + ".json") as f:

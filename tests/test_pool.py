@@ -187,3 +187,49 @@ def test_pool_view_of_a_phantom_frames_it_as_its_own_env():
     np.testing.assert_array_equal(
         jax.jit(own.reset)(key).obs["pixels"], jax.jit(pooled.reset)(key).obs["pixels"]
     )
+
+
+def test_summarize_by_arch_and_episode_arch():
+    from mjxcath.eval.metrics import summarize
+
+    ep = {
+        "success": np.array([1.0, 0.0, 1.0, 1.0, 0.0]),
+        "arch": np.array([0.0, 0.0, 2.0, 2.0, 2.0]),
+    }
+    s = summarize(ep)
+    assert s["by_arch"] == {
+        0: {"episodes": 2, "success_rate": 50.0},
+        2: {"episodes": 3, "success_rate": pytest.approx(200.0 / 3)},
+    }
+    assert "by_arch" not in summarize({"success": np.ones(3)})
+
+
+def test_generalisation_suites():
+    import argparse
+    import importlib.util
+    import os
+
+    path = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "generalisation.py"
+    )
+    spec = importlib.util.spec_from_file_location("generalisation", path)
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    args = argparse.Namespace(heldout=20, heldout_seed=1000, types=[1, 2], named=["arch1", "arch2"])
+    single = gen.suites({"phantom": "arch1", "arch_pool": 0, "arch_pool_extra": []}, args)
+    assert sorted(single) == ["heldout", "named"]  # a single-arch run has no training pool
+    assert single["heldout"][-2:] == ["--env.pool-view", "arch1"]  # seen at the scale it was trained at
+    assert "--env.arch-pool-extra" in single["heldout"]  # cleared
+    pooled = gen.suites({"phantom": "arch1", "arch_pool": 32, "arch_pool_extra": []}, args)
+    assert sorted(pooled) == ["heldout", "named", "training"] and "--env.pool-view" not in pooled["heldout"]
+    assert pooled["named"] == ["--env.arch-pool", "0", "--env.arch-pool-extra", "arch1", "arch2"]
+    # every suite's flags parse as the evaluation's env options
+    from mjxcath.cli.train import parse
+
+    for flags in (*single.values(), *pooled.values()):
+        parse(["ddpg", *flags])
+    res = {
+        "arches": ["a", "b"],
+        "summary": {"by_arch": {"1": {"success_rate": 50.0}, "0": {"success_rate": 100.0}}},
+    }
+    assert gen.rates(res) == {"b": 50.0, "a": 100.0}
