@@ -233,3 +233,59 @@ def test_generalisation_suites():
         "summary": {"by_arch": {"1": {"success_rate": 50.0}, "0": {"success_rate": 100.0}}},
     }
     assert gen.rates(res) == {"b": 50.0, "a": 100.0}
+
+
+def test_expert_reach_counts_each_envs_first_episode():
+    import importlib.util
+    import os
+
+    path = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "expert_reach.py"
+    )
+    spec = importlib.util.spec_from_file_location("expert_reach", path)
+    reach = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reach)
+
+    class Held:
+        """Pushes or pulls, as the first observation's rotation says, and holds it: some envs reach the target
+        (within a wide ``delta``) and some never do."""
+
+        def init(self):
+            return jnp.zeros(())
+
+        def act(self, state, memory):
+            d = jnp.where(memory == 0, jnp.where(state.obs[1] > 0, 1.0, -1.0), memory)
+            return jnp.array([d, 1.0]), d
+
+    env = mjxcath.make(
+        "navigate",
+        phantom="arch1",
+        sim="tiny",
+        obs_type="state",
+        num_envs=4,
+        max_episode_steps=40,
+        delta=0.07,
+    )
+    key = jax.random.PRNGKey(4)
+    won, steps = reach.first_episodes(env, Held(), key, 4, 40, chunk=7)
+    assert won.any() and not won.all()
+    # the same episodes stepped by hand: success and length of each env's first episode
+    from mjxcath.algos.acting import batched_reset, batched_step
+
+    expert = Held()
+    s, memory = batched_reset(env, key, 4), jnp.zeros(4)
+    ended, ok, n = np.zeros(4, bool), np.zeros(4, bool), np.zeros(4, int)
+    for _ in range(42):
+        action, memory = jax.vmap(expert.act)(s, memory)
+        s = batched_step(env, s, action)
+        live = ~ended
+        ok |= live & (np.asarray(s.metrics["success"]) > 0)
+        n += live
+        ended |= np.asarray(s.done) > 0
+    assert ended.all() and (n <= 40).all()
+    np.testing.assert_array_equal(won, ok)
+    np.testing.assert_array_equal(steps, n)
+    md = reach.table(
+        [{"arch": "a", "type": 1, "success_rate": 50.0, "time_to_target_s": 1.25, "wall_s": 3.0}], 2
+    )
+    assert "| a | 1 | 50 | 1.25 | 3 |" in md and "1 reached at least once, 0 at >= 90 %" in md

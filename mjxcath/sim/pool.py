@@ -19,7 +19,7 @@ import dataclasses
 import numpy as np
 
 from mjxcath.sim.catheter import CatheterConfig
-from mjxcath.sim.phantoms.arch import make_arch, sample_arch_params
+from mjxcath.sim.phantoms.arch import ArchParams, make_arch, sample_arch_params
 from mjxcath.sim.phantoms.base import Phantom, WallGeoms
 from mjxcath.sim.physics import PhysicsConfig
 from mjxcath.sim.scene import Scene, build_scene, view_camera_pos
@@ -32,13 +32,19 @@ GEOM_FIELDS = ("geom_pos", "geom_quat", "geom_size", "geom_rbound", "geom_aabb")
 """The model fields in which the scenes of a pool differ."""
 
 
-def sample_arches(n: int, seed: int = 0, types: tuple[int, ...] = (1, 2)) -> list[Phantom]:
-    """``n`` procedural arches drawn by ``sample_arch_params`` from ``numpy.random.default_rng(seed)``, named
-    ``pool{seed}_{i}``."""
+def sample_pool_params(n: int, seed: int = 0, types: tuple[int, ...] = (1, 2)) -> list[ArchParams]:
+    """The parameters of ``sample_arches(n, seed, types)``'s arches (``arch_type`` of each gives its type)."""
     if n < 1:
         raise ValueError(f"sample_arches needs n >= 1 arches, got {n}")
     rng = np.random.default_rng(seed)
-    return [make_arch(sample_arch_params(rng, tuple(types)), name=f"pool{seed}_{i}") for i in range(n)]
+    return [sample_arch_params(rng, tuple(types)) for _ in range(n)]
+
+
+def sample_arches(n: int, seed: int = 0, types: tuple[int, ...] = (1, 2)) -> list[Phantom]:
+    """``n`` procedural arches drawn by ``sample_arch_params`` from ``numpy.random.default_rng(seed)``, named
+    ``pool{seed}_{i}``."""
+    params = sample_pool_params(n, seed, types)
+    return [make_arch(x, name=f"pool{seed}_{i}") for i, x in enumerate(params)]
 
 
 def padded_walls(phantom: Phantom, count: int) -> Phantom:
