@@ -289,3 +289,17 @@ def test_expert_reach_counts_each_envs_first_episode():
         [{"arch": "a", "type": 1, "success_rate": 50.0, "time_to_target_s": 1.25, "wall_s": 3.0}], 2
     )
     assert "| a | 1 | 50 | 1.25 | 3 |" in md and "1 reached at least once, 0 at >= 90 %" in md
+
+
+def test_training_and_evaluation_logs_leave_the_arch_label_out():
+    """A pool's arch index labels an episode: the logs average the metrics, not the label."""
+    from mjxcath.algos.acting import batched_reset, init_episode_stats, summarize_episode_stats
+    from mjxcath.algos.evaluation import make_evaluator
+
+    env = mjxcath.make("navigate", impl="c", sim="tiny", arch_pool_extra=("arch1", "arch2"), obs_type="state")
+    state = batched_reset(env, jax.random.PRNGKey(0), 2)
+    assert "arch" in state.metrics
+    logged = summarize_episode_stats(init_episode_stats(state))
+    assert "train/distance" in logged and not any("arch" in k for k in logged)
+    out = make_evaluator(env, lambda p, obs: jnp.zeros((obs.shape[0], 2)), 2, 3)(None, jax.random.PRNGKey(1))
+    assert "eval/distance" in out and not any("arch" in k for k in out)

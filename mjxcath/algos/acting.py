@@ -181,11 +181,21 @@ class EpisodeStats:
     step_metric: dict[str, jax.Array]
 
 
+LABEL_METRICS = ("arch",)
+"""Metrics that label an episode rather than measure it (a phantom pool's arch index): no mean or maximum of them
+is logged."""
+
+
+def averaged_metrics(metrics: dict) -> list[str]:
+    """The keys of ``metrics`` that the logs average, sorted (all but ``LABEL_METRICS``)."""
+    return sorted(k for k in metrics if k not in LABEL_METRICS)
+
+
 def init_episode_stats(state: State) -> EpisodeStats:
-    """Empty statistics for the batched ``state`` (metric keys from ``state.metrics``)."""
+    """Empty statistics for the batched ``state`` (metric keys from ``state.metrics``, labels left out)."""
     e = state.done.shape[0]
     z = jnp.zeros((e,), jnp.float32)
-    keys = sorted(state.metrics)
+    keys = averaged_metrics(state.metrics)
     return EpisodeStats(
         reward=z,
         length=z,

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxcath.algos.acting import batched_reset, batched_step
+from mjxcath.algos.acting import averaged_metrics, batched_reset, batched_step
 from mjxcath.envs.base import Env
 
 PyTree = Any
@@ -48,7 +48,7 @@ def make_evaluator(
         state = batched_reset(env, rng, num_episodes)
         obs0 = state.obs
         e = num_episodes
-        keys = sorted(state.metrics)
+        keys = averaged_metrics(state.metrics)
         z = jnp.zeros((e,), jnp.float32)
         acc0 = {
             "active": jnp.ones((e,), jnp.float32),
