@@ -359,9 +359,27 @@ def test_restore_leaves_out_fields_sized_by_the_batch(tmp_path: os.PathLike) -> 
     back = restore_checkpoint(run, target, skip=("env_state",))
     np.testing.assert_array_equal(np.asarray(back["params"]["w"]), [0.0, 1.0, 2.0])
     assert int(back["n"]) == 4 and back["env_state"] is target["env_state"]
-    with pytest.raises(CheckpointError, match=r"can be read: 1: ValueError: Requested shape: \(2, 5\)"):
+    with pytest.raises(CheckpointError, match=r"another layout.*: 1: ValueError: Requested shape: \(2, 5\)"):
         restore_checkpoint(run, target)
     assert os.listdir(os.path.join(run, "checkpoints")) == ["1"]  # a reader moves nothing
+
+
+def test_a_checkpoint_of_another_layout_is_left_in_place(tmp_path: os.PathLike) -> None:
+    """A training state with a field more or less than the target's (another version of the code wrote it) is
+    not damaged: a writable Checkpointer skips it with a message saying so and moves nothing."""
+    run = str(tmp_path)
+    ckpt = Checkpointer(run)
+    ckpt.save(5, {"params": jnp.arange(3.0), "stats": {"a": jnp.zeros(2), "arch": jnp.zeros(2)}})
+    ckpt.close()
+    logged: list[str] = []
+    ckpt = Checkpointer(run)
+    target = {"params": jnp.zeros(3), "stats": {"a": jnp.zeros(2)}}
+    with pytest.raises(CheckpointError, match="another layout: written by another version of mjxcath"):
+        ckpt.restore(target, log=logged.append)
+    ckpt.close()
+    assert "left in place" in logged[0] and "moved" not in logged[0]
+    assert os.listdir(os.path.join(run, "checkpoints")) == ["5"]
+    assert not os.path.exists(os.path.join(run, "checkpoints.corrupt"))
 
 
 def test_csv_and_tensorboard_logging(tmp_path: os.PathLike) -> None:

@@ -181,6 +181,17 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[:200]}{'...' if len(text) > 200 else ''}"
 
 
+#: Phrases of orbax's errors for a checkpoint that reads fine but holds a training state of another layout than
+#: the target's (other fields, other shapes: another mjxcath version or another config), not a damaged one.
+LAYOUT_MISMATCH = ("tree structures do not match", "Requested shape")
+
+
+def _layout_mismatch(exc: BaseException) -> bool:
+    """Whether ``exc`` says the checkpoint holds another layout (left in place) rather than damaged files."""
+    text = " ".join(str(exc).split())
+    return any(phrase in text for phrase in LAYOUT_MISMATCH)
+
+
 class Checkpointer:
     """Saves/restores a training-state pytree under ``<run_dir>/checkpoints/<step>``.
 
@@ -262,7 +273,9 @@ class Checkpointer:
         ``step=None``: the newest checkpoint that reads back whole. A newer one that does not (truncated or
         corrupt files) is skipped with a message through ``log`` (default: stderr) naming it and why; a writable
         ``Checkpointer`` moves it to ``checkpoints.corrupt/<step>``, so the run saves that step afresh and the
-        broken one stays for inspection. ``CheckpointError`` when no checkpoint can be restored."""
+        broken one stays for inspection. One that holds a state of another layout than ``target`` (other fields
+        or shapes: ``LAYOUT_MISMATCH``) is skipped too but left in place: it is not damaged, the code or config
+        reading it differs. ``CheckpointError`` when no checkpoint can be restored."""
         log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         steps = self.all_steps()
         if step is not None:
@@ -279,21 +292,35 @@ class Checkpointer:
         if not steps:
             raise CheckpointError(f"no checkpoint in {self.directory}")
         skipped: list[str] = []
+        layout = False
         for s in reversed(steps):
             try:
                 restored = self._restore_step(target, s, skip)
             except Exception as exc:  # noqa: BLE001
                 where = os.path.join(self.directory, str(s))
-                note = f"skipped checkpoint {s} ({where}): it cannot be read ({_reason(exc)})"
-                if self.writable:
-                    note += "; moved to " + self._quarantine(s)
+                if _layout_mismatch(exc):
+                    note = (
+                        f"skipped checkpoint {s} ({where}): it holds a training state of another layout than "
+                        f"this run's ({_reason(exc)}); left in place"
+                    )
+                    layout = True
+                else:
+                    note = f"skipped checkpoint {s} ({where}): it cannot be read ({_reason(exc)})"
+                    if self.writable:
+                        note += "; moved to " + self._quarantine(s)
                 log(f"warning: {note}")
                 skipped.append(f"{s}: {_reason(exc)}")
                 continue
             if skipped:
                 log(f"restored checkpoint {s}, the newest one that reads back whole")
             return restored
-        raise CheckpointError(f"no checkpoint in {self.directory} can be read: " + "; ".join(skipped))
+        hint = (
+            " (a training state of another layout: written by another version of mjxcath or under another config;"
+            " the run's provenance.json names the commit that wrote it, which can resume it)"
+            if layout
+            else ""
+        )
+        raise CheckpointError(f"no checkpoint in {self.directory} can be read{hint}: " + "; ".join(skipped))
 
     def _quarantine(self, step: int) -> str:
         """Move checkpoint ``step`` out of the manager's folder (to ``checkpoints.corrupt/``); returns where."""
