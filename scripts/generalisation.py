@@ -11,6 +11,8 @@ A run trained on one phantom sees every pool through its own camera (``--env.poo
 trained at); a run trained on a pool sees them through the pool's (``POOL_VIEW``). Writes ``OUT/<run>_<suite>.{json,md}``
 (``mjxcath-eval``'s files: ``per_episode["arch"]`` and ``summary["by_arch"]``) and ``OUT/generalisation.{md,json}``:
 per run and suite the success over all episodes, the mean, minimum and spread over arches, and every arch's rate.
+``--reach OUT/reach.json`` (``scripts/expert_reach.py`` on the same arches) adds the scripted expert's rows: what
+can be reached on each arch, beside what the policies reach.
 """
 
 from __future__ import annotations
@@ -56,6 +58,36 @@ def rates(result: dict) -> dict[str, float]:
     return {names[int(k)]: v["success_rate"] for k, v in result["summary"]["by_arch"].items()}
 
 
+def reach_rows(args: argparse.Namespace) -> list[dict]:
+    """Rows of the scripted expert (``scripts/expert_reach.py``'s ``reach.json``) on the held-out and named
+    suites' arches: what can be reached on each, beside what the policies reach."""
+    with open(args.reach) as f:
+        data = json.load(f)
+    reach, per_arch = {r["arch"]: r for r in data["arches"]}, data["args"]["episodes"]
+    wanted = {
+        "heldout": [f"pool{args.heldout_seed}_{i}" for i in range(args.heldout)],
+        "named": list(args.named),
+    }
+    rows = []
+    for suite, names in wanted.items():
+        missing = [n for n in names if n not in reach]
+        if missing:
+            raise SystemExit(f"generalisation: {args.reach} has no arches {missing} of the {suite} suite")
+        by_arch = {n: reach[n]["success_rate"] for n in names}
+        rows.append(
+            {
+                "run": "scripted expert",
+                "trained_on": "-",
+                "suite": suite,
+                "episodes": per_arch * len(names),
+                "success_rate": float(np.mean(list(by_arch.values()))),
+                "by_arch": by_arch,
+                "command": data["command"],
+            }
+        )
+    return rows
+
+
 def table(rows: list[dict]) -> str:
     head = "| run | trained on | suite | episodes | success % | over arches: mean / min / std | arches >= 90 % | per arch |"
     lines = [head, "|" + "---|" * 8]
@@ -83,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--episodes", type=int, default=200, help="episodes per run and suite (default 200)")
     p.add_argument("--max-steps", type=int, default=2000, help="episode limit (default 2000, the paper's)")
+    p.add_argument(
+        "--reach",
+        help="reach.json of scripts/expert_reach.py on the same arches: adds the scripted expert's rows",
+    )
     args = p.parse_args(argv)
     if args.heldout < 1 or args.episodes < 1 or args.max_steps < 1:
         raise SystemExit("generalisation: --heldout, --episodes and --max-steps must be >= 1")
@@ -125,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
                     "command": "mjxcath-eval " + " ".join(cmd),
                 }
             )
+    if args.reach:
+        rows += reach_rows(args)
     md = table(rows)
     with open(os.path.join(args.out, "generalisation.md"), "w") as f:
         f.write(md + "\n\nCommands:\n\n" + "\n".join(f"- `{r['command']}`" for r in rows) + "\n")

@@ -235,6 +235,38 @@ def test_generalisation_suites():
     assert gen.rates(res) == {"b": 50.0, "a": 100.0}
 
 
+def test_generalisation_adds_the_experts_rows(tmp_path):
+    import argparse
+    import importlib.util
+    import json
+    import os
+
+    path = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "generalisation.py"
+    )
+    spec = importlib.util.spec_from_file_location("generalisation", path)
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    rates = {"pool7_0": 100.0, "pool7_1": 50.0, "arch1": 100.0, "arch2": 80.0, "pool7_2": 0.0}
+    reach = {
+        "command": "python scripts/expert_reach.py --seed 7",
+        "args": {"episodes": 10},
+        "arches": [{"arch": k, "success_rate": v} for k, v in rates.items()],
+    }
+    (tmp_path / "reach.json").write_text(json.dumps(reach))
+    args = argparse.Namespace(
+        reach=str(tmp_path / "reach.json"), heldout=2, heldout_seed=7, named=["arch1", "arch2"]
+    )
+    held, named = gen.reach_rows(args)
+    assert held["suite"] == "heldout" and held["by_arch"] == {"pool7_0": 100.0, "pool7_1": 50.0}
+    assert held["success_rate"] == 75.0 and held["episodes"] == 20  # pool7_2 is not in a 2-arch suite
+    assert named["by_arch"] == {"arch1": 100.0, "arch2": 80.0} and named["success_rate"] == 90.0
+    assert "| scripted expert | - | heldout | 20 | 75 | 75 / 50 / 25 | 1 of 2 drawn |" in gen.table([held])
+    args.heldout = 4
+    with pytest.raises(SystemExit, match=r"no arches \['pool7_3'\] of the heldout suite"):
+        gen.reach_rows(args)
+
+
 def test_expert_reach_counts_each_envs_first_episode():
     import importlib.util
     import os
