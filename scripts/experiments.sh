@@ -136,13 +136,14 @@ ladder)
   wait
   ;;
 generalise)
-  # docs/RESULTS.md "Generalisation": DDPG and PPO from pixels on a pool of ARCHES sampled arches (the ladder's
+  # docs/RESULTS.md "Across arches": DDPG and PPO from pixels on a pool of ARCHES sampled arches (the ladder's
   # ddpg_pixels_pool and ppo_pixels_pool rungs), then each of them and of GEN_RUNS on 20 held-out arches (seed
-  # 1000) and on arch1 / arch2 (scripts/generalisation.py: success per arch)
+  # 1000) and on arch1 / arch2 (scripts/generalisation.py: success per arch), beside the scripted expert on the
+  # same arches (scripts/expert_reach.py's committed reach.json: the expert does not depend on the observation)
   RUNGS="ddpg_pixels_pool ppo_pixels_pool" bash "$0" ladder
   # shellcheck disable=SC2086
   python scripts/generalisation.py "$RUNS/ddpg_pixels_pool" "$RUNS/ppo_pixels_pool" ${GEN_RUNS:-} \
-    --out "$RUNS/generalisation"
+    --reach results/generalisation_state_cpu/reach.json --out "$RUNS/generalisation"
   ;;
 *)
   sed -n 2,13p "$0"

@@ -12,7 +12,9 @@ trained at); a run trained on a pool sees them through the pool's (``POOL_VIEW``
 (``mjxcath-eval``'s files: ``per_episode["arch"]`` and ``summary["by_arch"]``) and ``OUT/generalisation.{md,json}``:
 per run and suite the success over all episodes, the mean, minimum and spread over arches, and every arch's rate.
 ``--reach OUT/reach.json`` (``scripts/expert_reach.py`` on the same arches) adds the scripted expert's rows: what
-can be reached on each arch, beside what the policies reach.
+can be reached on each arch, beside what the policies reach; ``--rows A/generalisation.json ...`` adds the rows of
+earlier calls (with no runs: merges them without evaluating). ``OUT/generalisation.png``: success per arch, a bar
+per row.
 """
 
 from __future__ import annotations
@@ -101,9 +103,48 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def plot(rows: list[dict], path: str) -> None:
+    """Success per arch, one panel per suite (held-out, named; a pool run's own training pool left out), one bar
+    per row (run or expert) at each arch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    suites = [s for s in ("heldout", "named") if any(r["suite"] == s for r in rows)]
+    if not suites:
+        return
+    widths = [max(len(next(r for r in rows if r["suite"] == s)["by_arch"]), 2) for s in suites]
+    fig, axes = plt.subplots(
+        1,
+        len(suites),
+        figsize=(2.0 + 0.45 * sum(widths), 3.6),
+        gridspec_kw={"width_ratios": widths},
+        squeeze=False,
+    )
+    for ax, suite in zip(axes[0], suites, strict=True):
+        mine = [r for r in rows if r["suite"] == suite]
+        arches = list(dict.fromkeys(a for r in mine for a in r["by_arch"]))
+        step = 0.8 / len(mine)
+        for i, r in enumerate(mine):
+            x = np.arange(len(arches)) + (i - (len(mine) - 1) / 2) * step
+            y = [r["by_arch"].get(a, np.nan) for a in arches]
+            ax.bar(x, y, width=step, label=f"{r['run']} ({r['trained_on']}): {r['success_rate']:.0f} %")
+        ax.set_xticks(np.arange(len(arches)))
+        ax.set_xticklabels([a.split("_")[-1] if a.startswith("pool") else a for a in arches], fontsize=7)
+        ax.set_ylim(0, 105)
+        ax.set_title({"heldout": "held-out arches (index)", "named": "arch1, arch2"}[suite], fontsize=9)
+        ax.set_ylabel("success %")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=min(len(labels), 4), frameon=False)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="+", help="run directories (policy.npz and config.json)")
+    p.add_argument("runs", nargs="*", help="run directories (policy.npz and config.json)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--heldout", type=int, default=20, help="held-out arches (default 20)")
     p.add_argument(
@@ -119,11 +160,22 @@ def main(argv: list[str] | None = None) -> int:
         "--reach",
         help="reach.json of scripts/expert_reach.py on the same arches: adds the scripted expert's rows",
     )
+    p.add_argument(
+        "--rows",
+        nargs="+",
+        default=[],
+        help="generalisation.json files of earlier calls: their rows join the table and the figure",
+    )
     args = p.parse_args(argv)
+    if not args.runs and not args.rows:
+        raise SystemExit("generalisation: give run directories, --rows files, or both")
     if args.heldout < 1 or args.episodes < 1 or args.max_steps < 1:
         raise SystemExit("generalisation: --heldout, --episodes and --max-steps must be >= 1")
     os.makedirs(args.out, exist_ok=True)
     rows = []
+    for path in args.rows:
+        with open(path) as f:
+            rows += json.load(f)
     for run in args.runs:
         env = run_env(run)
         name = os.path.basename(os.path.normpath(run))
@@ -168,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         f.write(md + "\n\nCommands:\n\n" + "\n".join(f"- `{r['command']}`" for r in rows) + "\n")
     with open(os.path.join(args.out, "generalisation.json"), "w") as f:
         json.dump(rows, f, indent=1)
+    plot(rows, os.path.join(args.out, "generalisation.png"))
     print(md)
     return 0
 

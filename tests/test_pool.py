@@ -265,6 +265,13 @@ def test_generalisation_adds_the_experts_rows(tmp_path):
     args.heldout = 4
     with pytest.raises(SystemExit, match=r"no arches \['pool7_3'\] of the heldout suite"):
         gen.reach_rows(args)
+    # --rows merges earlier calls' rows without evaluating: the table and the per-arch figure
+    (tmp_path / "a.json").write_text(json.dumps([held, named]))
+    assert gen.main(["--rows", str(tmp_path / "a.json"), "--out", str(tmp_path / "m")]) == 0
+    md = (tmp_path / "m" / "generalisation.md").read_text()
+    assert md.count("| scripted expert |") == 2 and (tmp_path / "m" / "generalisation.png").stat().st_size > 0
+    with pytest.raises(SystemExit, match="give run directories, --rows files, or both"):
+        gen.main(["--out", str(tmp_path / "m")])
 
 
 def test_expert_reach_counts_each_envs_first_episode():
