@@ -342,3 +342,23 @@ def test_training_and_evaluation_logs_leave_the_arch_label_out():
     assert "train/distance" in logged and not any("arch" in k for k in logged)
     out = make_evaluator(env, lambda p, obs: jnp.zeros((obs.shape[0], 2)), 2, 3)(None, jax.random.PRNGKey(1))
     assert "eval/distance" in out and not any("arch" in k for k in out)
+
+
+def test_media_of_a_pool_episode_draws_its_own_arch():
+    """The 3-D pictures of an evaluation on a pool use the model of the episode's arch, not the pool's first."""
+    from mjxcath.cli.eval_output import episode_scene
+
+    env = mjxcath.make("navigate", impl="c", sim="tiny", arch_pool_extra=("arch1", "arch2"), obs_type="state")
+    ep = {"arch": np.array([1.0, 0.0])}
+    assert episode_scene(env, ep, 0) is env.pool.scenes[1] and episode_scene(env, ep, 1) is env.pool.scenes[0]
+    assert episode_scene(env, ep, 0).phantom.name == "arch2"
+    from mjxcath.sim.pool import unpadded_walls
+
+    # the walls without the padding capsules: as many as the phantom's own, the padded arch's fewer than its scene's
+    sizes = [len(get_phantom(n).walls[0]) for n in ("arch1", "arch2")]
+    walls = [unpadded_walls(s) for s in env.pool.scenes]
+    assert [len(w) for w in walls] == sizes and sizes[0] != sizes[1]
+    assert all(len(s.wall_geoms) == max(sizes) for s in env.pool.scenes)
+    assert all((s.model.geom_pos[w, 2] > -1).all() for s, w in zip(env.pool.scenes, walls, strict=True))
+    single = mjxcath.make("navigate", impl="c", sim="tiny", obs_type="state")
+    assert episode_scene(single, {}, 0) is single.scene

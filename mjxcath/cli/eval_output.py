@@ -39,6 +39,14 @@ def training_eval(run_dir: str | None) -> dict[str, float] | None:
     return {k: float(last[k]) for k in keys if last.get(k)}
 
 
+def episode_scene(env: Any, ep: dict[str, Any], i: int) -> Any:
+    """The compiled scene episode ``i`` ran in: a phantom pool's scene of that episode's arch, else the env's."""
+    pool = getattr(env, "pool", None)
+    if pool is None or "arch" not in ep:
+        return env.scene
+    return pool.scenes[int(ep["arch"][i])]
+
+
 def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: EvalArgs) -> list[str]:
     """Filmstrip PNG, GIF and (if possible) a 3-D filmstrip for one successful and one failed episode."""
     import numpy as np
@@ -65,8 +73,8 @@ def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: Eval
                 i, :length
             ]  # reset + steps before the terminal one (the terminal state is reset)
             idx = et.strip_indices(len(qpos), args.strip_frames)
-            model = env.mj_model
-            scene = env.scene
+            scene = episode_scene(env, ep, i)
+            model = scene.model
             # the collision walls stay as the model draws them (hidden); the vessel's visual mesh is translucent
             rgba = {}
             for g in range(model.ngeom):
@@ -74,6 +82,10 @@ def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: Eval
                     rgba[g] = (0.85, 0.55, 0.55, 0.3)
             rgba.update({int(g): (0.1, 0.2, 0.9, 1.0) for g in scene.catheter_geoms})
             walls = np.asarray(scene.wall_geoms) if len(scene.wall_geoms) else np.arange(model.ngeom)
+            if getattr(env, "pool", None) is not None:  # its padding capsules lie 5 m below: frame the arch
+                from mjxcath.sim.pool import unpadded_walls
+
+                walls = unpadded_walls(scene)
             lookat, distance = et.view_of(model, walls, qpos[0], traj.mocap_pos[i])
             try:
                 imgs = et.render_3d(

@@ -47,6 +47,13 @@ def sample_arches(n: int, seed: int = 0, types: tuple[int, ...] = (1, 2)) -> lis
     return [make_arch(x, name=f"pool{seed}_{i}") for i, x in enumerate(params)]
 
 
+def unpadded_walls(scene: Scene) -> np.ndarray:
+    """The wall geom ids of a pool's ``scene`` without its padding capsules (those at ``PAD_DEPTH``): what frames
+    the phantom in a picture."""
+    walls = np.asarray(scene.wall_geoms, int)
+    return walls[scene.model.geom_pos[walls, 2] > PAD_DEPTH / 2]
+
+
 def padded_walls(phantom: Phantom, count: int) -> Phantom:
     """``phantom`` with its wall capsules padded to ``count`` by tiny capsules at ``PAD_DEPTH`` (never touched)."""
     if len(phantom.walls) != 1 or phantom.walls[0].type != "capsule":
