@@ -161,6 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         help="reach.json of scripts/expert_reach.py on the same arches: adds the scripted expert's rows",
     )
     p.add_argument(
+        "--suites",
+        nargs="+",
+        choices=["heldout", "named", "training"],
+        help="only these suites (default: all that apply)",
+    )
+    p.add_argument(
         "--rows",
         nargs="+",
         default=[],
@@ -187,6 +193,8 @@ def main(argv: list[str] | None = None) -> int:
             else env["phantom"]
         )
         for suite, flags in suites(env, args).items():
+            if args.suites and suite not in args.suites:
+                continue
             out = os.path.join(args.out, f"{name}_{suite}")
             cmd = [
                 run,
@@ -215,6 +223,11 @@ def main(argv: list[str] | None = None) -> int:
             )
     if args.reach:
         rows += reach_rows(args)
+    # a row met twice (the expert's rows of several calls merged): kept once
+    seen: set[tuple[str, str, str]] = set()
+    rows = [
+        r for r in rows if (key := (r["run"], r["suite"], r["command"])) not in seen and not seen.add(key)
+    ]
     md = table(rows)
     with open(os.path.join(args.out, "generalisation.md"), "w") as f:
         f.write(md + "\n\nCommands:\n\n" + "\n".join(f"- `{r['command']}`" for r in rows) + "\n")

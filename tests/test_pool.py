@@ -266,7 +266,7 @@ def test_generalisation_adds_the_experts_rows(tmp_path):
     with pytest.raises(SystemExit, match=r"no arches \['pool7_3'\] of the heldout suite"):
         gen.reach_rows(args)
     # --rows merges earlier calls' rows without evaluating: the table and the per-arch figure
-    (tmp_path / "a.json").write_text(json.dumps([held, named]))
+    (tmp_path / "a.json").write_text(json.dumps([held, named, held]))  # a row met twice is kept once
     assert gen.main(["--rows", str(tmp_path / "a.json"), "--out", str(tmp_path / "m")]) == 0
     md = (tmp_path / "m" / "generalisation.md").read_text()
     assert md.count("| scripted expert |") == 2 and (tmp_path / "m" / "generalisation.png").stat().st_size > 0
