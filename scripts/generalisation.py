@@ -106,10 +106,9 @@ def table(rows: list[dict]) -> str:
 def plot(rows: list[dict], path: str) -> None:
     """Success per arch, one panel per suite (held-out, named; a pool run's own training pool left out), one bar
     per row (run or expert) at each arch."""
-    import matplotlib
+    from mjxcath.extras import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("scripts/generalisation.py (generalisation.png)")
 
     suites = [s for s in ("heldout", "named") if any(r["suite"] == s for r in rows)]
     if not suites:
