@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -21,6 +23,15 @@ from mjxcath.algos.networks import NetworkConfig, PolicyNetwork, deterministic_a
 from mjxcath.envs.probes import BanditEnv
 from mjxcath.sim.phantoms import Phantom, TubeParams, make_tube
 from mjxcath.sim.scene import add_phantom_visual
+
+
+def load_script(name: str) -> Any:
+    """``scripts/<name>.py`` imported as a module (the scripts are not a package)."""
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @functools.cache

@@ -2,29 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
+from helpers import load_script
 
 pytest.importorskip("gymnasium")
 pytest.importorskip("skrl")
 pytest.importorskip("flax")
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "skrl_ppo.py"
-
-
-def _load_script():
-    spec = importlib.util.spec_from_file_location("skrl_ppo", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.mark.slow  # tests/test_adapters.py (gymnasium's env checker) is the fast one
 def test_skrl_ppo_trains_on_the_vector_env() -> None:
-    main = _load_script().main
+    main = load_script("skrl_ppo").main
     # the tiny wire on MuJoCo C, 5-step episodes: 24 steps of 4 envs, a PPO update every 8 steps
     argv = ["--sim", "tiny", "--impl", "c", "--max-episode-steps", "5", "--num-envs", "4"]
     out = main([*argv, "--timesteps", "24", "--rollouts", "8", "--seed", "1"])

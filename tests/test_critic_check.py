@@ -4,7 +4,6 @@ check, and the script on a trained run."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 
@@ -12,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import load_script
 
 from mjxcath.algos import ddpg
 from mjxcath.algos.ddpg import DDPGConfig, Learner
@@ -21,8 +21,6 @@ from mjxcath.algos.networks import NetworkConfig
 from mjxcath.cli import train
 from mjxcath.envs.base import State
 from mjxcath.envs.probes import PointMassEnv, ProbeEnv
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 class ThreeSteps(ProbeEnv):
@@ -78,15 +76,6 @@ def test_step_zero_is_the_evaluators_check() -> None:
     np.testing.assert_allclose(row["calibration"], float(ev["eval/critic_calibration"]), rtol=1e-4)
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location(
-        "critic_check", os.path.join(ROOT, "scripts", "critic_check.py")
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_script_on_a_trained_run(tmp_path: os.PathLike, capsys: pytest.CaptureFixture) -> None:
     runs = str(tmp_path)
     flags = [
@@ -96,7 +85,7 @@ def test_script_on_a_trained_run(tmp_path: os.PathLike, capsys: pytest.CaptureFi
         "--critic-network.hidden", "8", "--runs-dir", runs, "--name", "pm",
     ]  # fmt: skip
     assert train.main(flags) == 0
-    main = _script().main
+    main = load_script("critic_check").main
     out = os.path.join(runs, "check.json")
     assert (
         main(

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import load_script
 
 import mjxcath
 from mjxcath.envs.expert import ScriptedExpert
@@ -206,15 +207,8 @@ def test_summarize_by_arch_and_episode_arch():
 
 def test_generalisation_suites():
     import argparse
-    import importlib.util
-    import os
 
-    path = os.path.join(
-        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "generalisation.py"
-    )
-    spec = importlib.util.spec_from_file_location("generalisation", path)
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
+    gen = load_script("generalisation")
     args = argparse.Namespace(heldout=20, heldout_seed=1000, types=[1, 2], named=["arch1", "arch2"])
     single = gen.suites({"phantom": "arch1", "arch_pool": 0, "arch_pool_extra": []}, args)
     assert sorted(single) == ["heldout", "named"]  # a single-arch run has no training pool
@@ -237,16 +231,9 @@ def test_generalisation_suites():
 
 def test_generalisation_adds_the_experts_rows(tmp_path):
     import argparse
-    import importlib.util
     import json
-    import os
 
-    path = os.path.join(
-        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "generalisation.py"
-    )
-    spec = importlib.util.spec_from_file_location("generalisation", path)
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
+    gen = load_script("generalisation")
     rates = {"pool7_0": 100.0, "pool7_1": 50.0, "arch1": 100.0, "arch2": 80.0, "pool7_2": 0.0}
     reach = {
         "command": "python scripts/expert_reach.py --seed 7",
@@ -275,15 +262,7 @@ def test_generalisation_adds_the_experts_rows(tmp_path):
 
 
 def test_expert_reach_counts_each_envs_first_episode():
-    import importlib.util
-    import os
-
-    path = os.path.join(
-        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "expert_reach.py"
-    )
-    spec = importlib.util.spec_from_file_location("expert_reach", path)
-    reach = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(reach)
+    reach = load_script("expert_reach")
 
     class Held:
         """Pushes or pulls, as the first observation's rotation says, and holds it: some envs reach the target
