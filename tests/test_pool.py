@@ -77,7 +77,7 @@ def test_pool_scenes_share_the_layout_but_the_walls():
         assert v.shape[0] == 3
         np.testing.assert_array_equal(v[:, other], np.broadcast_to(v[0, other], v[:, other].shape))
         assert not np.array_equal(v[0, walls], v[1, walls])
-    targets = pool.targets("bca")
+    targets = np.stack([sc.model.site_pos[sc.target_sites["bca"]] for sc in pool.scenes])  # the env's targets
     np.testing.assert_allclose(targets[2], get_phantom("arch1").targets["bca"], atol=1e-7)
     assert np.linalg.norm(targets[0] - targets[1]) > 1e-3
 

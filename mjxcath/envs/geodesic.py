@@ -18,6 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def _project(a, ab, length, s0, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(arc length of the nearest point, distance to it)`` of ``p`` (3,) on the polyline of segments starting
+    at ``a`` (S, 3) with vectors ``ab``, lengths ``length`` and start arc lengths ``s0``."""
+    t = jnp.clip(jnp.sum((p - a) * ab, axis=1) / jnp.maximum(length**2, 1e-18), 0.0, 1.0)
+    d = jnp.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+    i = jnp.argmin(d)
+    return s0[i] + t[i] * length[i], d[i]
+
+
 class GeodesicPath:
     """A centerline polyline (P, 3) from the insertion point to (or past) a target."""
 
@@ -37,10 +46,7 @@ class GeodesicPath:
 
     def project(self, p: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``(arc length of the nearest point, distance to it)`` of a point ``p`` (3,)."""
-        t = jnp.clip(jnp.sum((p - self._a) * self._ab, axis=1) / jnp.maximum(self._len**2, 1e-18), 0.0, 1.0)
-        d = jnp.linalg.norm(p - (self._a + t[:, None] * self._ab), axis=1)
-        i = jnp.argmin(d)
-        return self._s0[i] + t[i] * self._len[i], d[i]
+        return _project(self._a, self._ab, self._len, self._s0, p)
 
     def point_at(self, s: jax.Array) -> jax.Array:
         """The point (3,) of the path at arc length ``s`` (clamped to the path's ends)."""
@@ -80,8 +86,5 @@ class GeodesicPaths:
 
     def distance(self, p: jax.Array, k: jax.Array) -> jax.Array:
         """Geodesic distance (m) of ``p`` (3,) to the target along path ``k``."""
-        a, ab, length = self._a[k], self._ab[k], self._len[k]
-        t = jnp.clip(jnp.sum((p - a) * ab, axis=1) / jnp.maximum(length**2, 1e-18), 0.0, 1.0)
-        d = jnp.linalg.norm(p - (a + t[:, None] * ab), axis=1)
-        i = jnp.argmin(d)
-        return jnp.abs(self.target_arc[k] - (self._s0[k][i] + t[i] * length[i])) + d[i]
+        s, lateral = _project(self._a[k], self._ab[k], self._len[k], self._s0[k], p)
+        return jnp.abs(self.target_arc[k] - s) + lateral

@@ -290,25 +290,19 @@ class CatheterNavigation(Env):
                 np.stack([np.pad(r, (0, n - len(r)), constant_values=-1.0) for _, r in lumens]), jnp.float32
             )
         # the target's centerline, for the geodesic distance of the shaping potential
-        paths = [sc.phantom.centerlines.get(self.target_name) for sc in scenes]
-        self._path = (
-            None if paths[0] is None else GeodesicPath(np.asarray(paths[0])[:, :3], np.asarray(self._target))
-        )
+        paths = [
+            None if cl is None else GeodesicPath(np.asarray(cl)[:, :3], np.asarray(t))
+            for cl, t in zip(
+                (sc.phantom.centerlines.get(self.target_name) for sc in scenes), self._targets, strict=True
+            )
+        ]
+        self._path = paths[0]
         if config.shaping > 0 and any(p is None for p in paths):
             raise ValueError(
                 f"NavConfig.shaping needs a centerline to the target {self.target_name!r}; phantom {phan.name!r} "
                 f"has centerlines for {sorted(phan.centerlines)}; pass shaping=0 to train on eq. (1) alone"
             )
-        self._paths = (
-            None
-            if any(p is None for p in paths)
-            else GeodesicPaths(
-                [
-                    GeodesicPath(np.asarray(p)[:, :3], np.asarray(t))
-                    for p, t in zip(paths, self._targets, strict=True)
-                ]
-            )
-        )
+        self._paths = None if any(p is None for p in paths) else GeodesicPaths(paths)
         self._renderer = self.top_view_renderer() if config.obs_type in ("pixels", "both") else None
         self._backgrounds = None
         if self._renderer is not None and self.pool is not None:

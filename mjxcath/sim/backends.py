@@ -111,6 +111,11 @@ class MJXBackend:
                 ),
             )
 
+    @staticmethod
+    def _check_arch(arch: jax.Array | None) -> None:
+        if arch is None:
+            raise ValueError("a backend with a phantom pool needs the env's arch index")
+
     def _model_for(self, d: mjx.Data, arch: jax.Array | None = None) -> mjx.Model:
         """The MJX model for this env's insertion point and phantom.
 
@@ -120,8 +125,7 @@ class MJXBackend:
         """
         mx = self.mjx_model
         if self._pool_fields is not None:
-            if arch is None:
-                raise ValueError("a backend with a phantom pool needs the env's arch index")
+            self._check_arch(arch)
             mx = mx.replace(**{f: v[arch] for f, v in self._pool_fields.items()})
         if self.impl != "jax":
             return mx
@@ -141,10 +145,8 @@ class MJXBackend:
         del readout
         d = self._data0.replace(mocap_pos=mocap_pos.astype(self._data0.mocap_pos.dtype))
         if self._wall_pose is not None:
-            if arch is None:
-                raise ValueError("a backend with a phantom pool needs the env's arch index")
-            w = self.scene.wall_geoms
-            lo, hi = int(w[0]), int(w[-1]) + 1
+            self._check_arch(arch)
+            lo, hi = self._walls
             d = d.replace(
                 geom_xpos=d.geom_xpos.at[lo:hi].set(self._wall_pose[0][arch]),
                 geom_xmat=d.geom_xmat.at[lo:hi].set(self._wall_pose[1][arch]),

@@ -102,10 +102,6 @@ class PhantomPool:
     def __len__(self) -> int:
         return len(self.scenes)
 
-    def targets(self, name: str) -> np.ndarray:
-        """(K, 3) position of the target ``name`` in every phantom."""
-        return np.stack([s.phantom.target(name) for s in self.scenes]).astype(np.float32)
-
 
 def build_pool(
     catheter: CatheterConfig,
