@@ -103,9 +103,22 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def legend_entries(rows: list[dict]) -> dict[tuple[str, str], str]:
+    """(run, trained on) -> its legend label, in the order rows first name them: one colour and one bar slot
+    per policy (or the expert) in every panel, labelled with its success in each suite it was scored on."""
+    out: dict[tuple[str, str], str] = {}
+    for r in rows:
+        key = (r["run"], r["trained_on"])
+        rates = ", ".join(
+            f"{q['success_rate']:.0f} % {q['suite']}" for q in rows if (q["run"], q["trained_on"]) == key
+        )
+        out.setdefault(key, f"{r['run']} ({r['trained_on']}): {rates}")
+    return out
+
+
 def plot(rows: list[dict], path: str) -> None:
     """Success per arch, one panel per suite (held-out, named; a pool run's own training pool left out), one bar
-    per row (run or expert) at each arch."""
+    per row (run or expert) at each arch, each run in the same colour and slot in every panel."""
     from mjxcath.extras import pyplot
 
     plt = pyplot("scripts/generalisation.py (generalisation.png)")
@@ -113,6 +126,9 @@ def plot(rows: list[dict], path: str) -> None:
     suites = [s for s in ("heldout", "named") if any(r["suite"] == s for r in rows)]
     if not suites:
         return
+    entries = legend_entries([r for r in rows if r["suite"] in suites])
+    slot = {key: i for i, key in enumerate(entries)}
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     widths = [max(len(next(r for r in rows if r["suite"] == s)["by_arch"]), 2) for s in suites]
     fig, axes = plt.subplots(
         1,
@@ -121,22 +137,31 @@ def plot(rows: list[dict], path: str) -> None:
         gridspec_kw={"width_ratios": widths},
         squeeze=False,
     )
+    step = 0.8 / len(entries)
     for ax, suite in zip(axes[0], suites, strict=True):
         mine = [r for r in rows if r["suite"] == suite]
         arches = list(dict.fromkeys(a for r in mine for a in r["by_arch"]))
-        step = 0.8 / len(mine)
-        for i, r in enumerate(mine):
-            x = np.arange(len(arches)) + (i - (len(mine) - 1) / 2) * step
+        for r in mine:
+            i = slot[(r["run"], r["trained_on"])]
+            x = np.arange(len(arches)) + (i - (len(entries) - 1) / 2) * step
             y = [r["by_arch"].get(a, np.nan) for a in arches]
-            ax.bar(x, y, width=step, label=f"{r['run']} ({r['trained_on']}): {r['success_rate']:.0f} %")
+            ax.bar(x, y, width=step, color=colours[i % len(colours)])
         ax.set_xticks(np.arange(len(arches)))
         ax.set_xticklabels([a.split("_")[-1] if a.startswith("pool") else a for a in arches], fontsize=7)
         ax.set_ylim(0, 105)
         ax.set_title({"heldout": "held-out arches (index)", "named": "arch1, arch2"}[suite], fontsize=9)
         ax.set_ylabel("success %")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=min(len(labels), 4), frameon=False)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[i % len(colours)]) for i in range(len(entries))]
+    fig.legend(
+        handles,
+        list(entries.values()),
+        fontsize=7,
+        loc="lower center",
+        ncol=min(len(entries), 3),
+        frameon=False,
+    )
+    rows_of_legend = -(-len(entries) // 3)
+    fig.tight_layout(rect=(0, 0.05 + 0.05 * rows_of_legend, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -257,6 +257,16 @@ def test_generalisation_adds_the_experts_rows(tmp_path):
     assert gen.main(["--rows", str(tmp_path / "a.json"), "--out", str(tmp_path / "m")]) == 0
     md = (tmp_path / "m" / "generalisation.md").read_text()
     assert md.count("| scripted expert |") == 2 and (tmp_path / "m" / "generalisation.png").stat().st_size > 0
+    # one legend entry (colour, bar slot) per policy across the panels, whatever order each suite's rows come in
+    pol = {"run": "p", "trained_on": "arch1", "by_arch": {}}
+    order = [
+        {**pol, "suite": "heldout", "success_rate": 40.0},
+        named,
+        {**pol, "suite": "named", "success_rate": 50.0},
+    ]
+    entries = gen.legend_entries(order)
+    assert list(entries) == [("p", "arch1"), ("scripted expert", "-")]
+    assert entries[("p", "arch1")] == "p (arch1): 40 % heldout, 50 % named"
     with pytest.raises(SystemExit, match="give run directories, --rows files, or both"):
         gen.main(["--out", str(tmp_path / "m")])
 
