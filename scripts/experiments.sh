@@ -54,7 +54,7 @@ eval)
 ladder)
   # docs/RESULTS.md "The learning ladder": pixel runs side by side on one GPU, each allocating as it goes. RUNGS
   # lists NAME or NAME:SEED (run folder NAME, or NAME_sSEED), NAME one of ddpg_pixels_PHANTOM (DDPG from pixels +
-  # proprioception, 256 envs), ddpg_asym_PHANTOM (the same with the critic on the state + proprioception),
+  # proprioception, 256 envs; on the pool the built-in defaults, 1024 envs), ddpg_asym_PHANTOM (the same with the critic on the state + proprioception),
   # ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started from the scripted
   # expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and behaviour
   # cloning") and main (the README's main job: `mjxcath-train --num-envs 1024`, the
@@ -93,6 +93,9 @@ ladder)
       rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") --env.obs-type both \
         --critic-network.obs-keys state proprio --actor-network.obs-keys pixels proprio &
       ;;
+    # the pool: the built-in defaults (1024 envs, 300k env steps), as docs/RESULTS.md "Across arches" ran it
+    # shellcheck disable=SC2046
+    ddpg_pixels_pool) rung "$name" "$seed" ddpg --num-envs 1024 $(envflags pool) & ;;
     # shellcheck disable=SC2046
     ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") & ;;
     ddpg_demos_*)
@@ -136,14 +139,15 @@ ladder)
   wait
   ;;
 generalise)
-  # docs/RESULTS.md "Across arches": DDPG and PPO from pixels on a pool of ARCHES sampled arches (the ladder's
-  # ddpg_pixels_pool and ppo_pixels_pool rungs), then each of them and of GEN_RUNS on 20 held-out arches (seed
-  # 1000) and on arch1 / arch2 (scripts/generalisation.py: success per arch), beside the scripted expert on the
-  # same arches (scripts/expert_reach.py's committed reach.json: the expert does not depend on the observation)
-  RUNGS="ddpg_pixels_pool ppo_pixels_pool" bash "$0" ladder
+  # docs/RESULTS.md "Across arches": DDPG (seeds 0 and 1) and PPO from pixels on a pool of ARCHES sampled arches
+  # (the ladder's ddpg_pixels_pool and ppo_pixels_pool rungs; runs stopped earlier go on from their checkpoints),
+  # then each of them and of GEN_RUNS on 20 held-out arches (seed 1000) and on arch1 / arch2
+  # (scripts/generalisation.py: success per arch), beside the scripted expert on the same arches
+  # (scripts/expert_reach.py's committed reach.json: the expert does not depend on the observation)
+  RUNGS="ddpg_pixels_pool ddpg_pixels_pool:1 ppo_pixels_pool" bash "$0" ladder
   # shellcheck disable=SC2086
-  python scripts/generalisation.py "$RUNS/ddpg_pixels_pool" "$RUNS/ppo_pixels_pool" ${GEN_RUNS:-} \
-    --reach results/generalisation_state_cpu/reach.json --out "$RUNS/generalisation"
+  python scripts/generalisation.py "$RUNS/ddpg_pixels_pool" "$RUNS/ddpg_pixels_pool_s1" "$RUNS/ppo_pixels_pool" \
+    ${GEN_RUNS:-} --episodes 100 --reach results/generalisation_state_cpu/reach.json --out "$RUNS/generalisation"
   ;;
 *)
   sed -n 2,13p "$0"

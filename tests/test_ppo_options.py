@@ -328,6 +328,26 @@ def test_training_diagnostics() -> None:
     assert float(ppo.explained_variance(v, jnp.ones(4))) == 0.0  # returns that do not vary
 
 
+def test_value_warmup_keeps_the_policy_until_its_env_steps() -> None:
+    """With ``value_warmup_steps`` the first iterations change the value network and not the policy (the
+    surrogate and entropy terms weighted 0); from the iteration that starts at or after it both learn."""
+    env = PointMassEnv(episode_length=5)
+    per_iteration = 8 * PPO_SMALL.unroll_length  # 32 env steps
+    cfg = dataclasses.replace(PPO_SMALL, value_warmup_steps=2 * per_iteration)
+    learner = ppo.Learner.create(env, cfg, num_envs=8)
+    step = jax.jit(learner.train_iteration)
+    ts0 = jax.jit(learner.init)(jax.random.PRNGKey(0))
+    ts1, m1, _ = step(ts0)
+    ts2, m2, _ = step(ts1)
+    ts3, m3, _ = step(ts2)  # starts at 64 env steps: the policy learns
+    assert leaves_equal(ts0.params.policy, ts2.params.policy)
+    assert not leaves_equal(ts0.params.value, ts1.params.value)
+    assert not leaves_equal(ts2.params.policy, ts3.params.policy)
+    assert [float(m["policy_weight"]) for m in (m1, m2, m3)] == [0.0, 0.0, 1.0]
+    with pytest.raises(ValueError, match="value_warmup_steps"):
+        ppo.PPOConfig(value_warmup_steps=-1)
+
+
 # -------------------------------------------------------------------------------------------------------
 # Learning and resume with the options on
 

@@ -62,6 +62,11 @@ class PPOConfig:
     """Value architecture (its own encoder). cleanrl's orthogonal initialisation has a value head of gain 1:
     ``init="orthogonal", head_init_scale=1.0``. ``obs_keys=("state",)`` gives a critic on the privileged state
     (asymmetric actor-critic, with the env's ``obs_type="both"``) beside a policy on ``("pixels", "proprio")``."""
+    value_warmup_steps: int = 0
+    """Env steps at the start of a run in which only the value network learns: the policy's parameter updates
+    are dropped until ``env_steps >= value_warmup_steps`` (its gradients still feed Adam's moments, so its first
+    steps after are of the usual size). A policy started from ``init_actor`` is otherwise moved by the
+    advantages of an untrained value, which are noise, and loses what it was cloned from. 0 = off."""
     init_noise_std: float = 1.0
     """Initial std of the pre-tanh Gaussian (softplus offset of the std logits at init)."""
     init_actor: str | None = None
@@ -77,6 +82,7 @@ class PPOConfig:
             check_at_least(owner, name, getattr(self, name), 0.0)
         check_at_least(owner, "init_noise_std", self.init_noise_std, 2e-3)
         check_at_least(owner, "augment_shift", self.augment_shift, 0, "0 = no augmentation")
+        check_at_least(owner, "value_warmup_steps", self.value_warmup_steps, 0, "0 = off")
         if not self.reward_scaling > 0:
             raise ValueError(f"{owner}.reward_scaling must be > 0, got {self.reward_scaling}")
         if self.init_actor and self.normalize_observations:

@@ -11,7 +11,8 @@ jax >= 0.10 removed). One training iteration (``Learner.train_iteration``) does,
 2. computes GAE (``compute_gae``), bootstrapping on time-out (truncation) but not on termination;
 3. updates the running observation statistics (float leaves only; images are scaled by the encoder);
 4. runs ``num_epochs`` passes of ``num_minibatches`` clipped-surrogate updates (``compute_loss``), on
-   random-shifted images with ``augment_shift``, at a constant or linearly decaying learning rate.
+   random-shifted images with ``augment_shift``, at a constant or linearly decaying learning rate; during the
+   first ``value_warmup_steps`` env steps the value alone learns.
 The whole training state is one pytree (``TrainState``), so a checkpointed run resumes exactly.
 """
 
@@ -294,6 +295,9 @@ class Learner:
             Batch(data.obs, data.raw_action, data.log_prob, advantages, returns),
         )
         grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
+        # 0 while only the value learns (value_warmup_steps), then 1: the policy's updates are dropped, not its
+        # gradients, so Adam's moments follow the surrogate's and its first real steps have their usual size
+        policy_weight = (ts.env_steps >= cfg.value_warmup_steps).astype(jnp.float32)
 
         def minibatch_step(
             carry: tuple[PPOParams, optax.OptState], x: tuple[Batch, jax.Array]
@@ -305,6 +309,7 @@ class Learner:
                 mb = mb.replace(obs=augment.shift_observations(mb.obs, k_aug, cfg.augment_shift))
             (_, metrics), grads = grad_fn(params, normalizer, mb, k, nets, cfg)
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
+            updates = updates.replace(policy=jax.tree.map(lambda u: u * policy_weight, updates.policy))
             grad_norm = optax.tree.norm(grads)
             metrics["grad_norm"] = grad_norm
             clipped = grad_norm > cfg.max_grad_norm if cfg.max_grad_norm > 0 else jnp.zeros((), bool)
@@ -328,6 +333,7 @@ class Learner:
         metrics["value_mean"] = jnp.mean(data.value)
         metrics["reward_per_step"] = jnp.mean(data.reward)
         metrics["explained_variance"] = explained_variance(data.value, returns)
+        metrics["policy_weight"] = policy_weight
         metrics["learning_rate"] = self.lr_schedule(ts.iteration * cfg.updates_per_iteration)
         if ts.reward_norm is not None:
             metrics["reward_norm_std"] = reward_std(ts.reward_norm)
