@@ -57,7 +57,8 @@ ladder)
   # proprioception, 256 envs; on the pool the built-in defaults, 1024 envs), ddpg_asym_PHANTOM (the same with the critic on the state + proprioception),
   # ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started from the scripted
   # expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and behaviour
-  # cloning") and main (the README's main job: `mjxcath-train --num-envs 1024`, the
+  # cloning"), ppo_demos_PHANTOM (PPO from pixels, 256 envs, started from the same clone with a value warm-up:
+  # docs/RESULTS.md rung 2f) and main (the README's main job: `mjxcath-train --num-envs 1024`, the
   # built-in defaults). PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at
   # every reset. Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
   # the same resets (the asymmetric actor needs only the pixels env; pool runs: `generalise` evaluates them), and
@@ -98,9 +99,11 @@ ladder)
     ddpg_pixels_pool) rung "$name" "$seed" ddpg --num-envs 1024 $(envflags pool) & ;;
     # shellcheck disable=SC2046
     ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") & ;;
-    ddpg_demos_*)
-      # the scripted expert's demonstrations (recorded once per phantom), behaviour cloning on them, then DDPG
-      # from pixels started from both: its actor from the clone, its replay from the demonstrations
+    ddpg_demos_* | ppo_demos_*)
+      # the scripted expert's demonstrations (recorded once per phantom), behaviour cloning on them, then from
+      # pixels DDPG started from both (its actor from the clone, its replay from the demonstrations) or PPO
+      # started from the clone, its value learning alone for the first 100k env steps (docs/RESULTS.md rung 2f:
+      # the same from the state)
       demo="$RUNS/demos/$phantom.npz" clone="$RUNS/bc_$phantom"
       (
         exec 9> "$RUNS/demos_$phantom.lock" && flock 9  # one recording and one clone per phantom, however many seeds
@@ -108,8 +111,16 @@ ladder)
           --out "$demo" > "$RUNS/demos_$phantom.log" 2>&1
         [ -f "$clone/policy.npz" ] || python scripts/train_bc.py "$demo" --out "$clone" > "$clone.log" 2>&1
         flock -u 9
-        rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --warmup-steps 0 --init-actor "$clone/policy.npz" \
-          --demos "$demo"
+        if [[ $r == ddpg_* ]]; then
+          rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --warmup-steps 0 \
+            --init-actor "$clone/policy.npz" --demos "$demo"
+        else
+          rung "$name" "$seed" ppo --env.phantom "$phantom" --num-envs 256 --total-steps 1000000 \
+            --init-actor "$clone/policy.npz" --no-normalize-observations --init-noise-std 0.3 \
+            --learning-rate 1e-4 --reward-normalization --value-network.init orthogonal \
+            --value-network.head-init-scale 1.0 --value-warmup-steps 100000 --eval-every 200000 \
+            --eval-episodes 20 --eval-max-steps 600
+        fi
       ) &
       ;;
     ppo_pixels_*)
