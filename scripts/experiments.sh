@@ -52,17 +52,16 @@ eval)
   python scripts/table3.py "$RUNS"/*_s* --out "$RUNS/table3"
   ;;
 ladder)
-  # docs/RESULTS.md "The learning ladder": pixel runs side by side on one GPU, each allocating as it goes. RUNGS
-  # lists NAME or NAME:SEED (run folder NAME, or NAME_sSEED), NAME one of ddpg_pixels_PHANTOM (DDPG from pixels +
-  # proprioception, 256 envs; on the pool the built-in defaults, 1024 envs), ddpg_asym_PHANTOM (the same with the critic on the state + proprioception),
-  # ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started from the scripted
-  # expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and behaviour
-  # cloning"), ppo_demos_PHANTOM (PPO from pixels, 256 envs, started from the same clone with a value warm-up:
-  # docs/RESULTS.md rung 2f) and main (the README's main job: `mjxcath-train --num-envs 1024`, the
-  # built-in defaults). PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at
-  # every reset. Then, per phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from
-  # the same resets (the asymmetric actor needs only the pixels env; pool runs: `generalise` evaluates them), and
-  # scripts/critic_check.py on each run.
+  # docs/RESULTS.md "The learning ladder": pixel runs side by side on one GPU, each allocating as it goes. RUNGS lists
+  # NAME or NAME:SEED (run folder NAME, or NAME_sSEED), NAME one of ddpg_pixels_PHANTOM (DDPG from pixels +
+  # proprioception, 256 envs; on the pool the built-in defaults, 1024 envs), ddpg_asym_PHANTOM (the same with the critic
+  # on the state + proprioception), ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started
+  # from the scripted expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and
+  # behaviour cloning"), ppo_demos_PHANTOM (PPO from pixels, 256 envs, started from the same clone with a value warm-up:
+  # docs/RESULTS.md rung 2f) and main (the README's main job: `mjxcath-train --num-envs 1024`, the built-in defaults).
+  # PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at every reset. Then, per
+  # phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from the same resets (the asymmetric
+  # actor needs only the pixels env; pool runs: `generalise` evaluates them), and scripts/critic_check.py on each run.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   mkdir -p "$RUNS/demos"
   ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000

@@ -109,10 +109,12 @@ def legend_entries(rows: list[dict]) -> dict[tuple[str, str], str]:
     out: dict[tuple[str, str], str] = {}
     for r in rows:
         key = (r["run"], r["trained_on"])
+        if key in out:
+            continue
         rates = ", ".join(
             f"{q['success_rate']:.0f} % {q['suite']}" for q in rows if (q["run"], q["trained_on"]) == key
         )
-        out.setdefault(key, f"{r['run']} ({r['trained_on']}): {rates}")
+        out[key] = f"{r['run']} ({r['trained_on']}): {rates}"
     return out
 
 

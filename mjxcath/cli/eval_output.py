@@ -81,11 +81,12 @@ def write_media(prefix: str, env: Any, traj: Any, ep: dict[str, Any], args: Eval
                 if (model.geom(g).name or "").startswith("phantom"):
                     rgba[g] = (0.85, 0.55, 0.55, 0.3)
             rgba.update({int(g): (0.1, 0.2, 0.9, 1.0) for g in scene.catheter_geoms})
-            walls = np.asarray(scene.wall_geoms) if len(scene.wall_geoms) else np.arange(model.ngeom)
             if getattr(env, "pool", None) is not None:  # its padding capsules lie 5 m below: frame the arch
                 from mjxcath.sim.pool import unpadded_walls
 
                 walls = unpadded_walls(scene)
+            else:
+                walls = np.asarray(scene.wall_geoms) if len(scene.wall_geoms) else np.arange(model.ngeom)
             lookat, distance = et.view_of(model, walls, qpos[0], traj.mocap_pos[i])
             try:
                 imgs = et.render_3d(

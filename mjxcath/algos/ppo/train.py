@@ -309,7 +309,8 @@ class Learner:
                 mb = mb.replace(obs=augment.shift_observations(mb.obs, k_aug, cfg.augment_shift))
             (_, metrics), grads = grad_fn(params, normalizer, mb, k, nets, cfg)
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
-            updates = updates.replace(policy=jax.tree.map(lambda u: u * policy_weight, updates.policy))
+            if cfg.value_warmup_steps > 0:  # off by default: no extra work on the update path
+                updates = updates.replace(policy=jax.tree.map(lambda u: u * policy_weight, updates.policy))
             grad_norm = optax.tree.norm(grads)
             metrics["grad_norm"] = grad_norm
             clipped = grad_norm > cfg.max_grad_norm if cfg.max_grad_norm > 0 else jnp.zeros((), bool)
