@@ -46,16 +46,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     import jax
 
     from mjxcath.algos import get_algo
-    from mjxcath.algos.checkpoint import CheckpointError, config_from_dict
+    from mjxcath.algos.checkpoint import CheckpointError
     from mjxcath.algos.evaluation import make_value_profile, value_profile_table
     from mjxcath.algos.loop import make_policy_apply
     from mjxcath.cli.runs import make_env, read_run
-    from mjxcath.cli.train import TRAIN_ENV
-    from mjxcath.envs import NavConfig
 
     try:
         record = read_run(args.run_dir)
-        nav = TRAIN_ENV if record.env is None else config_from_dict(NavConfig, record.env)
+        nav = record.nav_config()
         algo = get_algo(record.algo)
         env = make_env(nav, record.probe, args.episodes)
         learner, ts = algo.restore_learner(args.run_dir, env, args.step)

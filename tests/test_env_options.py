@@ -1,5 +1,6 @@
 """The navigation env's learning options: training episode cap, staggered starts, initial rotation, divergence
-handling, proprioception, wire width and geodesic reward shaping (tiny wire, MuJoCo C backend)."""
+handling, the lumen-exit penalty, proprioception, wire width, geodesic reward shaping and the wall-force cost (tiny
+wire, MuJoCo C backend)."""
 
 import dataclasses
 
@@ -66,6 +67,33 @@ def test_divergence_terminates_when_asked():
     np.testing.assert_array_equal(np.asarray(out.info["terminated"]), [1, 0, 0])
     np.testing.assert_array_equal(np.asarray(out.info["truncation"]), [0, 0, 0])
     np.testing.assert_array_equal(np.asarray(out.metrics["diverged"]), [1, 0, 0])
+
+
+def test_a_training_head_outside_the_lumen_ends_its_episode_with_the_penalty():
+    """lumen_exit_penalty: a training env ends the episode (a termination) with the penalty subtracted; an
+    evaluation env with the same config, or a training env without it, keeps going and only reports it."""
+    tube = small_tube()
+    # lumen tubes of a hundredth of the vessel's radius: the head is outside them from the first step
+    thin = {
+        k: np.asarray(v) * np.array([1.0, 1.0, 1.0, 0.01])
+        for k, v in (tube.lumen or tube.centerlines).items()
+    }
+    phantom = dataclasses.replace(tube, lumen=thin)
+    kw = dict(obs_type="state", phantom_obj=phantom, num_envs=3)
+    ends = tiny_env(lumen_exit_penalty=7.0, training=True, **kw)
+    s = jax.jit(jax.vmap(ends.reset))(jax.random.split(jax.random.PRNGKey(2), 3))
+    out = jax.jit(jax.vmap(ends.step))(s, jnp.zeros((3, 2)))
+    np.testing.assert_array_equal(np.asarray(out.metrics["head_outside_lumen"]), [1, 1, 1])
+    np.testing.assert_array_equal(np.asarray(out.info["terminated"]), [1, 1, 1])
+    np.testing.assert_array_equal(np.asarray(out.done), [1, 1, 1])
+    # shaping off (the paper's env): the reward is eq. (1), -distance, minus the penalty
+    np.testing.assert_allclose(np.asarray(out.reward), -np.asarray(out.metrics["distance"]) - 7.0, rtol=1e-6)
+    for env in (tiny_env(lumen_exit_penalty=7.0, **kw), tiny_env(training=True, **kw)):
+        s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 3))
+        out = jax.jit(jax.vmap(env.step))(s, jnp.zeros((3, 2)))
+        np.testing.assert_array_equal(np.asarray(out.metrics["head_outside_lumen"]), [1, 1, 1])
+        np.testing.assert_array_equal(np.asarray(out.done), [0, 0, 0])
+        np.testing.assert_allclose(np.asarray(out.reward), -np.asarray(out.metrics["distance"]), rtol=1e-6)
 
 
 def test_proprioception_beside_the_image():
@@ -143,6 +171,27 @@ def test_shaping_is_potential_based_and_eq1_is_reported():
         tiny_env(obs_type="state", shaping=1.0, phantom_obj=no_paths)
 
 
+def test_force_penalty_charges_the_wall_force_of_every_step():
+    c = 0.05
+    env = tiny_env(obs_type="state", force_penalty=c, num_envs=B)
+    plain = tiny_env(obs_type="state", num_envs=B)
+    touched = 0.0
+    runs = _run(env, 25, action=(1.0, 1.0)), _run(plain, 25, action=(1.0, 1.0))
+    for (_, s), (_, p) in zip(*runs, strict=True):
+        force = np.asarray(s.metrics["wall_force"])
+        touched = max(touched, float(force.max()))
+        np.testing.assert_allclose(np.asarray(s.metrics["reward/force"]), -c * force, rtol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(s.reward), np.asarray(s.metrics["reward/eq1"]) - c * force, rtol=1e-5, atol=1e-7
+        )
+        # the cost changes the reward only: the same actions give the same physics and eq. (1)
+        np.testing.assert_array_equal(
+            np.asarray(s.metrics["reward/eq1"]), np.asarray(p.metrics["reward/eq1"])
+        )
+        np.testing.assert_array_equal(np.asarray(p.metrics["reward/force"]), 0.0)
+    assert touched > 0.01  # the full push reaches the wall: the test exercises a nonzero cost
+
+
 @pytest.mark.parametrize(
     "field, value, match",
     [
@@ -152,6 +201,8 @@ def test_shaping_is_potential_based_and_eq1_is_reported():
         ("initial_rotation", -0.1, "initial_rotation"),
         ("impl", "cuda", "impl must be one of"),
         ("min_wire_px", -1.0, "min_wire_px"),
+        ("lumen_exit_penalty", -10.0, "lumen_exit_penalty"),
+        ("force_penalty", -0.1, "force_penalty"),
     ],
 )
 def test_bad_options_name_the_field(field, value, match):

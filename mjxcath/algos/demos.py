@@ -200,6 +200,8 @@ SAME_TASK = (
     "shaping",
     "shaping_gamma",
     "divergence",
+    "lumen_exit_penalty",
+    "force_penalty",
 )
 
 

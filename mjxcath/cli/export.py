@@ -19,11 +19,8 @@ from typing import Annotated
 
 import tyro
 
-from mjxcath.algos.checkpoint import config_from_dict
 from mjxcath.cli import process
 from mjxcath.cli.runs import make_env, read_run
-from mjxcath.cli.train import TRAIN_ENV
-from mjxcath.envs import NavConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         record = read_run(args.run_dir)
-        nav = TRAIN_ENV if record.env is None else config_from_dict(NavConfig, record.env)
+        nav = record.nav_config()
         algo = get_algo(record.algo)
     except (OSError, KeyError, TypeError, ValueError) as exc:
         raise SystemExit(f"mjxcath-export: cannot read the run {args.run_dir}: {exc}") from None

@@ -19,7 +19,7 @@ import json
 import os
 from typing import Any
 
-from mjxcath.algos.checkpoint import CONFIG_FILE, split_configs
+from mjxcath.algos.checkpoint import CONFIG_FILE, config_from_dict, split_configs
 from mjxcath.fileio import atomic_open
 
 LEGACY_ENV_FILE = "run_args.json"
@@ -46,6 +46,13 @@ class RunRecord:
         if self.probe is not None:
             return {"probe": self.probe}
         return {k: v for k, v in (self.env or {}).items() if k != "num_envs"}
+
+    def nav_config(self) -> Any:
+        """The run's ``NavConfig``: the recorded one, or, for a probe run (none recorded), the training default
+        ``NavConfig()`` (``mjxcath.cli.train.TRAIN_ENV``), whose observation type then shapes an image probe."""
+        from mjxcath.envs import NavConfig
+
+        return NavConfig() if self.env is None else config_from_dict(NavConfig, self.env)
 
 
 def legacy_env(run_args: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:

@@ -161,7 +161,7 @@ def resumed(args: TrainArgs, argv: Sequence[str]) -> TrainArgs:
         rec = read_run(run_dir)
         saved = TrainArgs(
             algo=config_from_dict(ALGOS[rec.algo], rec.config),
-            env=TRAIN_ENV if rec.env is None else config_from_dict(NavConfig, rec.env),
+            env=rec.nav_config(),
             loop=config_from_dict(LoopConfig, rec.loop),
             probe=rec.probe,  # type: ignore[arg-type]
             name=os.path.basename(run_dir),

@@ -4,8 +4,8 @@
 |---|---|
 | action | ``[push/pull, rotate]`` in [-1, 1]^2 (clipped): slider velocity command and rotator torque command, the same on every physics substep |
 | observation | ``"state"``: slider/rotator/hinge positions and velocities, head position, target position (float32 vector); ``"pixels"``: top-view uint8 image (H, W, frame_stack); ``"both"``: dict of the two |
-| reward | eq. (1) of the paper: +10 if d(head, target) <= delta, else -d (metres) |
-| termination | success (d <= delta), or a diverged simulation (non-finite state; the env is reset and counted) |
+| reward | eq. (1) of the paper: +10 if d(head, target) <= delta, else -d (metres); optional geodesic shaping (``shaping``) and wall-force cost (``force_penalty``) |
+| termination | success (d <= delta), a diverged simulation (non-finite state; the env is reset and counted) with ``divergence="terminate"``, or, in a training env with ``lumen_exit_penalty``, a head outside the lumen |
 | truncation | ``max_episode_steps`` control steps (kept apart from termination in ``info["truncation"]``) |
 | reset | catheter straight, slider at 0, insertion point displaced uniformly inside a ball of radius ``insertion_noise`` (from the PRNG key) |
 | phantom pool | ``arch_pool`` / ``arch_pool_extra``: every reset draws one of several arches (``info["arch"]``, ``metrics["arch"]``); the state observation's target, the reward, the lumen test, the shaping path and the image background are that arch's |
@@ -104,6 +104,15 @@ class NavConfig:
     divergence: Literal["truncate", "terminate"] = "truncate"
     """How a diverged simulation ends its episode: as a time-out (the learner bootstraps from the last finite
     observation) or as a termination (no bootstrap)."""
+    lumen_exit_penalty: float | None = None
+    """Training envs only: a head that leaves the lumen (``metrics["head_outside_lumen"]``: through a wall or out
+    of an open vessel end) ends its episode as a termination (no bootstrap) with this penalty subtracted from the
+    reward, e.g. 10 (the size of eq. (1)'s success bonus). None: nothing stops a head outside the lumen (the
+    paper's env). Evaluation envs never end an episode for it: they report it."""
+    force_penalty: float = 0.0
+    """Coefficient c (1/N) of a wall-force cost in the reward: ``-c * metrics["wall_force"]`` every step (the sum
+    of the catheter-wall normal forces, N), reported as ``metrics["reward/force"]``. 0: the paper's reward. Eq. (1)
+    is always reported as ``metrics["reward/eq1"]``."""
     shaping: float = 10.0
     """Coefficient k (1/m) of potential-based shaping added to the TRAINING reward: ``k (gamma phi(s') -
     phi(s))`` with ``phi = -`` the geodesic distance of the head to the target along the target's centerline. 0:
@@ -150,6 +159,11 @@ class NavConfig:
         )
         need(self.min_wire_px >= 0, f"min_wire_px must be >= 0, got {self.min_wire_px}")
         need(self.initial_rotation >= 0, f"initial_rotation must be >= 0 (rad), got {self.initial_rotation}")
+        need(self.force_penalty >= 0, f"force_penalty must be >= 0 (1/N), got {self.force_penalty}")
+        need(
+            self.lumen_exit_penalty is None or self.lumen_exit_penalty >= 0,
+            f"lumen_exit_penalty must be >= 0 (subtracted from the reward) or None (off), got {self.lumen_exit_penalty}",
+        )
         need(
             self.train_episode_steps is None or self.train_episode_steps >= 1,
             f"train_episode_steps must be >= 1 or None, got {self.train_episode_steps}",
@@ -378,7 +392,9 @@ class CatheterNavigation(Env):
         ro = self.physics.readout(d)
         zero = jnp.zeros((), jnp.float32)
         metrics = self._metrics(ro, arch, nan_actions=zero, diverged=zero, reward_success=zero)
-        metrics.update({"reward/distance": zero, "reward/eq1": zero, "reward/shaping": zero})
+        metrics.update(
+            {"reward/distance": zero, "reward/eq1": zero, "reward/shaping": zero, "reward/force": zero}
+        )
         obs, render_state = self._observe(ro, None, jnp.zeros(self.action_size, jnp.float32), arch)
         steps = jnp.zeros((), jnp.int32)
         if self.training and self.config.stagger_starts:
@@ -414,15 +430,26 @@ class CatheterNavigation(Env):
         dist = jnp.linalg.norm(head - self.target_of(arch))
         success = (dist <= self.config.delta) & ~diverged
         eq1 = jnp.where(success, 10.0, -dist).astype(jnp.float32)  # the paper's reward, eq. (1)
+        # a training head outside the lumen ends its episode (lumen_exit_penalty)
+        exit_ends = jnp.zeros((), bool)
+        if self.training and self.config.lumen_exit_penalty is not None:
+            exit_ends = self.outside_lumen(head, arch) & ~success & ~diverged
         shaping = jnp.zeros((), jnp.float32)
         if self.config.shaping > 0:
             phi_prev = -self._geodesic(state.info["head"], arch)
-            phi = jnp.where(success, 0.0, -self._geodesic(head, arch))  # a terminal state's potential is 0
+            # a terminal state's potential is 0 (so the shaped return differs from eq. (1)'s by -phi(s0) alone)
+            phi = jnp.where(success | exit_ends, 0.0, -self._geodesic(head, arch))
             shaping = (self.config.shaping * (self.config.shaping_gamma * phi - phi_prev)).astype(jnp.float32)
-        reward = eq1 + shaping
+        force_cost = jnp.zeros((), jnp.float32)
+        if self.config.force_penalty > 0:
+            force = jnp.where(diverged, 0.0, jnp.nan_to_num(ro.wall_force))
+            force_cost = (-self.config.force_penalty * force).astype(jnp.float32)
+        reward = eq1 + shaping + force_cost
+        if self.training and self.config.lumen_exit_penalty is not None:
+            reward = reward - jnp.where(exit_ends, self.config.lumen_exit_penalty, 0.0).astype(jnp.float32)
         steps = state.info["steps"] + 1
         diverge_ends = diverged if self.config.divergence == "terminate" else jnp.zeros((), bool)
-        terminated = success | diverge_ends
+        terminated = success | diverge_ends | exit_ends
         timed_out = (steps >= self.episode_steps) if self.auto_reset else jnp.zeros((), bool)
         truncated = (timed_out | diverged) & ~terminated
         done = terminated | truncated
@@ -434,6 +461,7 @@ class CatheterNavigation(Env):
         metrics["reward/distance"] = jnp.where(success, 0.0, eq1).astype(jnp.float32)
         metrics["reward/eq1"] = eq1
         metrics["reward/shaping"] = shaping
+        metrics["reward/force"] = force_cost
         obs, render_state = self._observe(ro, state.info.get("render_state"), action, arch)
         # a diverged state must not leak into observations: keep the last finite ones
         obs = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), obs, state.obs)
