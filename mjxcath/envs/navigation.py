@@ -430,10 +430,16 @@ class CatheterNavigation(Env):
         dist = jnp.linalg.norm(head - self.target_of(arch))
         success = (dist <= self.config.delta) & ~diverged
         eq1 = jnp.where(success, 10.0, -dist).astype(jnp.float32)  # the paper's reward, eq. (1)
-        # a training head outside the lumen ends its episode (lumen_exit_penalty)
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        metrics = self._metrics(
+            ro, arch, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
+        )
+        # a training head outside the lumen ends its episode with a penalty (lumen_exit_penalty)
         exit_ends = jnp.zeros((), bool)
+        exit_cost = jnp.zeros((), jnp.float32)
         if self.training and self.config.lumen_exit_penalty is not None:
-            exit_ends = self.outside_lumen(head, arch) & ~success & ~diverged
+            exit_ends = (metrics["head_outside_lumen"] > 0) & ~success & ~diverged
+            exit_cost = f32(jnp.where(exit_ends, -self.config.lumen_exit_penalty, 0.0))
         shaping = jnp.zeros((), jnp.float32)
         if self.config.shaping > 0:
             phi_prev = -self._geodesic(state.info["head"], arch)
@@ -442,11 +448,8 @@ class CatheterNavigation(Env):
             shaping = (self.config.shaping * (self.config.shaping_gamma * phi - phi_prev)).astype(jnp.float32)
         force_cost = jnp.zeros((), jnp.float32)
         if self.config.force_penalty > 0:
-            force = jnp.where(diverged, 0.0, jnp.nan_to_num(ro.wall_force))
-            force_cost = (-self.config.force_penalty * force).astype(jnp.float32)
-        reward = eq1 + shaping + force_cost
-        if self.training and self.config.lumen_exit_penalty is not None:
-            reward = reward - jnp.where(exit_ends, self.config.lumen_exit_penalty, 0.0).astype(jnp.float32)
+            force_cost = f32(-self.config.force_penalty * jnp.where(diverged, 0.0, metrics["wall_force"]))
+        reward = eq1 + shaping + force_cost + exit_cost
         steps = state.info["steps"] + 1
         diverge_ends = diverged if self.config.divergence == "terminate" else jnp.zeros((), bool)
         terminated = success | diverge_ends | exit_ends
@@ -454,10 +457,6 @@ class CatheterNavigation(Env):
         truncated = (timed_out | diverged) & ~terminated
         done = terminated | truncated
 
-        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        metrics = self._metrics(
-            ro, arch, nan_actions=f32(~finite), diverged=f32(diverged), reward_success=f32(success)
-        )
         metrics["reward/distance"] = jnp.where(success, 0.0, eq1).astype(jnp.float32)
         metrics["reward/eq1"] = eq1
         metrics["reward/shaping"] = shaping
