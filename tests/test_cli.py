@@ -19,7 +19,8 @@ from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg import DDPGConfig
 from mjxcath.algos.ppo import PPOConfig
 from mjxcath.cli import export, train
-from mjxcath.cli.runs import read_run
+from mjxcath.cli.runs import nav_config_from, read_run
+from mjxcath.envs import NavConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -45,6 +46,23 @@ def test_the_config_tree_parses() -> None:
     )
     e = train.parse(["--probe", "bandit", "--name", "x", "--runs-dir", "r", "--no-progress-bar"])
     assert e.probe == "bandit" and e.run_dir == os.path.join("r", "x") and not e.progress_bar
+
+
+def test_recorded_env_fields_make_the_nav_config() -> None:
+    # a run's config.json or a policy's meta gives NavConfig fields as JSON values; none recorded: the training default
+    assert nav_config_from(None) == NavConfig() == train.TRAIN_ENV
+    got = nav_config_from(
+        {"phantom": "arch2", "obs_type": "state", "initial_rotation": 0.0, "arch_pool_types": [2]}
+    )
+    assert (got.phantom, got.obs_type, got.initial_rotation, got.arch_pool_types) == (
+        "arch2",
+        "state",
+        0.0,
+        (2,),
+    )
+    assert got.sim == NavConfig().sim  # fields not recorded keep their defaults
+    with pytest.raises((TypeError, ValueError)):
+        nav_config_from({"no_such_field": 1})
 
 
 def test_bad_values_are_refused_with_the_field_and_its_range(capsys: pytest.CaptureFixture) -> None:

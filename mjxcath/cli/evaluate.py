@@ -45,10 +45,9 @@ from mjxcath.cli import process
 # evaluation's default, OSMesa (software GL: any machine, GPU or not), is set here; a user's MUJOCO_GL wins
 process.set_gl("osmesa")
 
-from mjxcath.algos.checkpoint import config_from_dict
 from mjxcath.cli import checks
 from mjxcath.cli.eval_output import source_label, write_result
-from mjxcath.cli.runs import RunRecord, make_env, read_run
+from mjxcath.cli.runs import RunRecord, make_env, nav_config_from, read_run
 from mjxcath.cli.train import TRAIN_ENV
 from mjxcath.envs import NavConfig
 from mjxcath.extras import check_extra
@@ -177,7 +176,7 @@ def resolve(args: EvalArgs, source: str, overrides: dict[str, Any]) -> Source:
     else:
         recorded, origin = None, "the training default env (the policy records none)"
     try:
-        base = TRAIN_ENV if recorded is None else config_from_dict(NavConfig, recorded)
+        base = nav_config_from(recorded)
         env = dataclasses.replace(base, **overrides)
     except (TypeError, ValueError) as exc:
         raise _fail(f"{source}: its env config does not make a NavConfig: {exc}") from None

@@ -48,11 +48,18 @@ class RunRecord:
         return {k: v for k, v in (self.env or {}).items() if k != "num_envs"}
 
     def nav_config(self) -> Any:
-        """The run's ``NavConfig``: the recorded one, or, for a probe run (none recorded), the training default
-        ``NavConfig()`` (``mjxcath.cli.train.TRAIN_ENV``), whose observation type then shapes an image probe."""
-        from mjxcath.envs import NavConfig
+        """The run's ``NavConfig``: the recorded one, or, for a probe run (none recorded), the training default,
+        whose observation type then shapes an image probe (``nav_config_from``)."""
+        return nav_config_from(self.env)
 
-        return NavConfig() if self.env is None else config_from_dict(NavConfig, self.env)
+
+def nav_config_from(env: dict[str, Any] | None) -> Any:
+    """The ``NavConfig`` of recorded env fields (a run's ``config.json``, a policy's or demonstrations' meta), or
+    the training default ``NavConfig()`` (``mjxcath.cli.train.TRAIN_ENV``) where none is recorded. Raises
+    TypeError / ValueError for fields that do not make a NavConfig."""
+    from mjxcath.envs import NavConfig
+
+    return NavConfig() if env is None else config_from_dict(NavConfig, env)
 
 
 def legacy_env(run_args: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
