@@ -60,8 +60,9 @@ ladder)
   # behaviour cloning"), ppo_demos_PHANTOM (PPO from pixels, 256 envs, started from the same clone with a value warm-up:
   # docs/RESULTS.md rung 2f) and main (the README's main job: `mjxcath-train --num-envs 1024`, the built-in defaults).
   # PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at every reset. Then, per
-  # phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from the same resets (the asymmetric
-  # actor needs only the pixels env; pool runs: `generalise` evaluates them), and scripts/critic_check.py on each run.
+  # phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from the same resets (each run's
+  # eval.json / eval.md; the asymmetric actor needs only the pixels env; pool runs: `generalise` evaluates them),
+  # their rows in RUNS/ladder_PHANTOM.md (scripts/table3.py), and scripts/critic_check.py on each run.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   mkdir -p "$RUNS/demos"
   ddpg=(ddpg --num-envs 256 --total-steps 400000 --replay-ratio 0.125 --noise-std 0.3 --replay-size 300000
@@ -135,10 +136,14 @@ ladder)
   for phantom in "${!groups[@]}"; do
     [ "$phantom" = pool ] && continue  # `generalise` evaluates the pool runs
     # shellcheck disable=SC2086
-    mjxcath-eval ${groups[$phantom]} --env.phantom "$phantom" --env.obs-type pixels --episodes 100 \
-      --out "$RUNS/ladder_$phantom" &
+    mjxcath-eval ${groups[$phantom]} --env.phantom "$phantom" --env.obs-type pixels --episodes 100 &  # RUN/eval.*
   done
   wait
+  for phantom in "${!groups[@]}"; do  # the rows of this call's runs side by side, Table III's columns
+    [ "$phantom" = pool ] && continue
+    # shellcheck disable=SC2086
+    python scripts/table3.py ${groups[$phantom]} --out "$RUNS/ladder_$phantom"
+  done
   # the critic-calibration check along whole episodes, from each run's last checkpoint
   for phantom in "${!groups[@]}"; do
     for run in ${groups[$phantom]}; do

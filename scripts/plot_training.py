@@ -52,10 +52,15 @@ def read_curve(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.array([by_step[s] for s in steps], np.float64)
 
 
+# LoopConfig fields that say how a run is kept, not what it learns: runs differing only in these (and the seed) are
+# one curve, e.g. a seed stopped earlier by its wall-clock allowance
+RUN_CONTROL = ("time_limit_s", "checkpoint_every", "checkpoints_to_keep")
+
+
 def run_info(run_dir: str) -> dict[str, Any]:
     """Algo, phantom, seed and a grouping key (everything but the seed) of a run directory."""
     record = read_run(run_dir)
-    loop = dict(record.loop)
+    loop = {k: v for k, v in record.loop.items() if k not in RUN_CONTROL}
     seed = loop.pop("seed", 0)
     env = record.env_label
     key = json.dumps([record.algo, env, record.config, loop], sort_keys=True)
@@ -71,8 +76,10 @@ def run_info(run_dir: str) -> dict[str, Any]:
 def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 200) -> dict[str, np.ndarray]:
     """Mean, min and max over runs on a common grid.
 
-    One run: its own points. Several: ``num`` steps spanning the range all runs cover, each run linearly
-    interpolated. Returns ``{"step", "mean", "lo", "hi"}`` (n,) arrays (empty when no run has a point).
+    One run: its own points. Several: the runs' own steps inside the range all runs cover (sparse curves such as
+    the evaluations keep their points), or ``num`` steps spanning that range where there are more than ``num``;
+    each run linearly interpolated. Returns ``{"step", "mean", "lo", "hi"}`` (n,) arrays (empty when no run has a
+    point).
     """
     curves = [(s, v) for s, v in curves if len(s)]
     if not curves:
@@ -83,7 +90,12 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 200) -> di
         return {"step": s, "mean": v, "lo": v, "hi": v}
     lo_s = max(s[0] for s, _ in curves)
     hi_s = min(s[-1] for s, _ in curves)
-    grid = np.linspace(lo_s, hi_s, num) if hi_s > lo_s else np.array([lo_s])
+    own = np.unique(np.concatenate([s for s, _ in curves]))
+    own = own[(own >= lo_s) & (own <= hi_s)]
+    if hi_s <= lo_s:
+        grid = np.array([lo_s])
+    else:
+        grid = own if len(own) <= num else np.linspace(lo_s, hi_s, num)
     ys = np.stack([np.interp(grid, s, v) for s, v in curves])
     return {"step": grid, "mean": ys.mean(axis=0), "lo": ys.min(axis=0), "hi": ys.max(axis=0)}
 
@@ -111,6 +123,14 @@ def group_label(runs: list[dict[str, Any]], siblings: list[list[dict[str, Any]]]
             label += f" ({os.path.basename(runs[0]['dir'].rstrip('/'))})"
     n = len(runs)
     return label + (f", {n} seeds" if n > 1 else ", 1 seed")
+
+
+def steps_label(x: float) -> str:
+    """An env-step tick: ``0``, ``200k``, ``1.5M``."""
+    for scale, unit in ((1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:g}{unit}"
+    return f"{x:g}"
 
 
 def plot(run_dirs: list[str], out: str) -> str:
@@ -144,6 +164,7 @@ def plot(run_dirs: list[str], out: str) -> str:
             ax = axes[row, col]
             ax.set_title(f"{ph}: {name}")
             ax.set_xlabel("env steps")
+            ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: steps_label(x)))
             ax.set_ylabel(name + unit)
             ax.grid(alpha=0.3)
             if ax.lines:

@@ -243,10 +243,24 @@ def test_plot_training_groups_seeds(tmp_path):
     np.testing.assert_allclose(vals, [-10, -4])
     groups = pt.group_runs([a, b, c])["arch1"]
     assert sorted(len(g) for g in groups.values()) == [1, 2]  # the two DDPG seeds are one curve
-    agg = pt.aggregate([pt.read_curve(os.path.join(r, "progress.csv"), pt.REWARD_KEY) for r in (a, b)], num=3)
+    curves = [pt.read_curve(os.path.join(r, "progress.csv"), pt.REWARD_KEY) for r in (a, b)]
+    agg = pt.aggregate(curves, num=3)  # as many steps as num: the runs' own steps
+    np.testing.assert_allclose(agg["step"], [0, 20])
+    np.testing.assert_allclose(agg["mean"], [-15, -2])
+    agg = pt.aggregate(
+        curves + [(np.array([0.0, 5, 15, 20]), np.array([0.0, 0, 0, 0]))], num=3
+    )  # more: a grid
     np.testing.assert_allclose(agg["step"], [0, 10, 20])
-    np.testing.assert_allclose(agg["mean"], [-15, (-7 - 10) / 2, -2])
+    np.testing.assert_allclose(agg["mean"], [-10, (-7 - 10 + 0) / 3, -4 / 3])
     np.testing.assert_allclose(agg["lo"], [-20, -10, -4])
+    # a seed stopped earlier by its wall-clock allowance is still the same curve
+    for run, loop in ((a, {"seed": 0}), (b, {"seed": 1, "time_limit_s": 290.0})):
+        with open(os.path.join(run, "config.json")) as f:
+            cfg = json.load(f)
+        with open(os.path.join(run, "config.json"), "w") as f:
+            json.dump({**cfg, "config": {"lr": 1e-3}, "loop": loop}, f)
+    assert sorted(len(g) for g in pt.group_runs([a, b, c])["arch1"].values()) == [1, 2]
+    assert [pt.steps_label(x) for x in (0, 500, 2e5, 1.5e6)] == ["0", "500", "200k", "1.5M"]
     out = tmp_path / "curves.png"
     assert pt.main([a, b, c, "--out", str(out)]) == 0
     import imageio.v3 as iio
