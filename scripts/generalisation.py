@@ -4,8 +4,9 @@
 
 For every run (a run directory with ``policy.npz`` and ``config.json``), ``mjxcath-eval`` on
   * ``heldout``: a pool of ``--heldout`` procedural arches drawn with ``--heldout-seed`` (never seen in training
-    if the seed differs from the training pool's), ``--episodes`` episodes, each on an arch drawn at random;
-  * ``named``: the registered arches ``--named`` (default arch1 arch2) as a pool, so each episode's arch is drawn;
+    if the seed differs from the training pool's), ``--episodes`` episodes, episode i on arch i mod the pool size
+    (``mjxcath-eval``'s default: every arch the same number of episodes, within one);
+  * ``named``: the registered arches ``--named`` (default arch1 arch2) as a pool, covered in turn likewise;
   * ``training`` (runs trained on a pool): their own training pool.
 A run trained on one phantom sees every pool through its own camera (``--env.pool-view PHANTOM``: the scale it was
 trained at); a run trained on a pool sees them through the pool's (``POOL_VIEW``). Writes ``OUT/<run>_<suite>.{json,md}``
@@ -193,6 +194,11 @@ def main(argv: list[str] | None = None) -> int:
         help="only these suites (default: all that apply)",
     )
     p.add_argument(
+        "--arches-at-random",
+        action="store_true",
+        help="draw each episode's arch at random (mjxcath-eval --arches-at-random) instead of in turn",
+    )
+    p.add_argument(
         "--rows",
         nargs="+",
         default=[],
@@ -231,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
                 str(args.max_steps),
                 "--out",
                 out,
+                *(["--arches-at-random"] if args.arches_at_random else []),
             ]
             print(f"== {name} / {suite}: mjxcath-eval {' '.join(cmd)}", flush=True)
             evaluate.main(cmd)

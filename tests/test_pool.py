@@ -351,3 +351,37 @@ def test_media_of_a_pool_episode_draws_its_own_arch():
     assert all((s.model.geom_pos[w, 2] > -1).all() for s, w in zip(env.pool.scenes, walls, strict=True))
     single = mjxcath.make("navigate", impl="c", sim="tiny", obs_type="state")
     assert episode_scene(single, {}, 0) is single.scene
+
+
+def test_reset_on_a_given_arch_and_evaluations_that_cover_the_pool_in_turn():
+    """``reset(key, arch=k)`` is the reset that drew arch k (same wire, same target, same physics); an evaluation
+    rollout on a pool runs episode i on arch i mod K unless told to draw the arches at random."""
+    from mjxcath.eval.rollout import RolloutConfig, rollout
+
+    env = mjxcath.make("navigate", impl="c", sim="tiny", arch_pool_extra=("arch1", "arch2"), obs_type="state")
+    reset = jax.jit(env.reset)
+    for k, key in zip((0, 1), keys_for_arches(env, [0, 1]), strict=True):
+        drawn, given = reset(key), jax.jit(env.reset)(key, k)
+        assert int(given.info["arch"]) == k
+        np.testing.assert_array_equal(given.obs, drawn.obs)  # the state obs carries the arch's target
+        np.testing.assert_array_equal(given.data.qpos, drawn.data.qpos)
+    # the other arch from the same key: the same wire, the other arch's target
+    key0 = keys_for_arches(env, [0])[0]
+    other, own = env.reset(key0, 1), env.reset(key0)
+    assert int(other.info["arch"]) == 1 and int(own.info["arch"]) == 0
+    np.testing.assert_array_equal(other.data.qpos, own.data.qpos)
+    assert float(other.metrics["distance"]) != float(own.metrics["distance"])
+
+    def run(**kw):
+        cfg = RolloutConfig(num_episodes=5, max_steps=2, chunk=2, **kw)
+        traj = rollout(env, lambda p, obs, k: jnp.zeros((obs.shape[0], 2)), None, cfg)
+        return np.asarray(traj.metrics["arch"][:, 0])
+
+    np.testing.assert_array_equal(run(), [0, 1, 0, 1, 0])
+    np.testing.assert_array_equal(run(repeats=2), [0, 1, 0, 1, 0] * 2)  # every policy from the same states
+    keys = jax.random.split(jax.random.PRNGKey(0), 5)
+    drawn = [int(reset(k).info["arch"]) for k in keys]
+    np.testing.assert_array_equal(run(arches_in_turn=False), drawn)
+    single = mjxcath.make("navigate", impl="c", sim="tiny", obs_type="state")
+    with pytest.raises(ValueError, match="needs a phantom pool"):
+        single.reset(jax.random.PRNGKey(0), 0)

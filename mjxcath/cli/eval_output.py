@@ -146,6 +146,16 @@ def write_result(
         f"{header['episodes']} episodes, seeds split from PRNGKey({args.seed}), {header['policy_mode']} policy, "
         f"at most {max_steps} control steps of {env.dt} s",
     ]
+    pool = header.get("pool")
+    if pool:
+        notes.append(
+            f"a pool of {pool['arches']} arches: "
+            + (
+                f"episode i on arch i mod {pool['arches']} (the same number of episodes per arch, within one)"
+                if pool["in_turn"]
+                else "each episode's arch drawn at random (--arches-at-random)"
+            )
+        )
     if header["policy_mode"] == "sampled":
         notes.append(
             "sampled policy: every step's action is a draw tanh(loc + std N(0, 1)) of the PPO policy's "

@@ -78,6 +78,9 @@ class EvalArgs:
     copies only for sources that have a distribution)."""
     chunk: int = 50
     """Steps per jitted chunk."""
+    arches_at_random: bool = False
+    """On a phantom pool, draw each episode's arch at random (as in training) instead of covering the pool in
+    turn (episode i on arch i mod the pool size: every arch gets the same number of episodes, within one)."""
     env: NavConfig = TRAIN_ENV
     """Env overrides: only the ``--env.<field>`` flags given change the policy's own env."""
     algo: str | None = None
@@ -332,6 +335,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         chunk=min(args.chunk, max_steps),
         record_frames=args.media is not None,
         record_qpos=args.media is not None and not args.no_3d and hasattr(env, "mj_model"),
+        arches_in_turn=not args.arches_at_random,
         repeats=k,
     )
     label = env_label(first.env)
@@ -376,6 +380,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "max_steps": max_steps,
             "episodes": n,
             "seed": args.seed,
+            "pool": None
+            if getattr(env, "pool", None) is None
+            else {"arches": len(env.pool), "in_turn": cfg.arches_in_turn},
             "batch": cfg.batch,
             "batched_with": [args.source[b] + (" (sampled)" if m == "sampled" else "") for b, m in entries]
             if k > 1

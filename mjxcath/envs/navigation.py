@@ -383,11 +383,20 @@ class CatheterNavigation(Env):
         """Geodesic distance of ``point`` to the target along the centerline of phantom ``arch``."""
         return self._path.distance(point) if arch is None else self._paths.distance(point, arch)
 
-    def reset(self, rng: jax.Array) -> State:
-        """Straight catheter, slider at 0, insertion point displaced uniformly in a ball (deterministic per key)."""
+    def reset(self, rng: jax.Array, arch: jax.Array | int | None = None) -> State:
+        """Straight catheter, slider at 0, insertion point displaced uniformly in a ball (deterministic per key).
+
+        ``arch``: with a phantom pool, the pool index of this episode's phantom (an evaluation that covers the pool
+        in turn); None: drawn from ``rng``, uniform over the pool. Later episodes of the env (auto-reset) draw
+        theirs."""
+        if arch is not None and self.pool is None:
+            raise ValueError("reset(arch=...) needs a phantom pool (NavConfig.arch_pool or arch_pool_extra)")
         rng, k_reset, k_stagger = jax.random.split(rng, 3)
         mocap, qpos = self._initial_configuration(k_reset)
-        arch = self._draw_arch(k_reset)
+        if arch is None:
+            arch = self._draw_arch(k_reset)
+        else:
+            arch = jnp.asarray(arch, jnp.int32)
         d = self.physics.reset(mocap, qpos, arch=arch)
         ro = self.physics.readout(d)
         zero = jnp.zeros((), jnp.float32)

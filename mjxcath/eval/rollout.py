@@ -48,6 +48,10 @@ class RolloutConfig:
     """Keep the pixel observations (the agent's view) of every step."""
     record_qpos: bool = False
     """Keep ``qpos`` of every step and ``mocap_pos`` at reset (for 3-D rendering with MuJoCo)."""
+    arches_in_turn: bool = True
+    """With an env on a phantom pool (``env.pool``): episode i runs on the pool's phantom ``i mod len(pool)``, so
+    every phantom gets ``num_episodes / len(pool)`` episodes (within one); False: each reset draws its phantom at
+    random, as in training."""
     repeats: int = 1
     """Copies of the ``num_episodes`` reset states in the batch (``repeats * num_episodes`` envs): copy k holds
     policy k's episodes when several policies are evaluated at once (``combine_policies``), every policy
@@ -191,8 +195,12 @@ def rollout(
     def reset_fn(key: jax.Array) -> Any:
         # the same keys for every copy, reset in one vmap: concatenating reset states instead would break
         # MuJoCo Warp, whose contact arrays have a leading dim summed over the batch (naconmax), not per env
-        keys = jax.random.split(key, config.num_episodes)
-        return jax.vmap(env.reset)(jnp.concatenate([keys] * config.repeats, axis=0))
+        keys = jnp.concatenate([jax.random.split(key, config.num_episodes)] * config.repeats, axis=0)
+        pool = getattr(env, "pool", None)
+        if pool is None or not config.arches_in_turn:
+            return jax.vmap(env.reset)(keys)
+        arches = jnp.arange(config.num_episodes, dtype=jnp.int32) % len(pool)
+        return jax.vmap(env.reset)(keys, jnp.concatenate([arches] * config.repeats, axis=0))
 
     reset = jax.jit(reset_fn)
     chunk = jax.jit(lambda s: jax.lax.scan(body, s, None, length=config.chunk))
