@@ -585,3 +585,36 @@ def test_obs_type_of_reads_the_exported_obs_spec():
     ) == ("both")
     assert obs_type_of({"dict_obs": False, "obs_spec": {"obs": {"shape": [128, 128, 1]}}}) == "pixels"
     assert obs_type_of({"obs_spec": {"obs": {"shape": [7]}}}) == "state"
+
+
+def test_time_to_success_finds_the_first_evaluation_at_the_threshold(tmp_path):
+    import time_to_success as tts
+
+    rows = [
+        {"step": 10, "time": 4.0, "eval/success_rate": 0.5},
+        {"step": 20, "time": 8.0, "eval/success_rate": 0.96},
+        {"step": 30, "time": 12.0, "eval/success_rate": 0.9},
+        {"step": 40, "time": 16.0, "eval/success_rate": 1.0},
+    ]
+    got = tts.reach([{k: str(v) for k, v in r.items()} for r in rows], 0.95)
+    assert got["first"] == {"step": 20.0, "time": 8.0, "success": 0.96} and not got["held"]  # fell back at 30
+    assert got["best"]["step"] == 40.0 and got["evals"] == 4
+    assert tts.reach([{k: str(v) for k, v in r.items()} for r in rows], 0.9)["held"]
+    assert tts.reach([{k: str(v) for k, v in r.items()} for r in rows[:1]], 0.95)["first"] is None
+
+    a = _fake_run(tmp_path, "ddpg_s0", "ddpg", 0, [
+        {"step": 10, "eval/success_rate": 0.2}, {"step": 20, "eval/success_rate": 1.0},
+    ])  # fmt: skip
+    b = _fake_run(tmp_path, "ppo_s0", "ppo", 0, [{"step": 10, "eval/success_rate": 0.4}])
+    c = _fake_run(tmp_path, "no_eval", "ppo", 0, [{"step": 10, "train/episode_reward": -3}])
+    out = tmp_path / "tts"
+    assert tts.main([a, b, c, "--out", str(out)]) == 0  # the run without evaluations is skipped
+    text = (tmp_path / "tts.md").read_text()
+    assert (
+        "| 20 | - | - | yes |" in text
+        and "never" in text
+        and "40 % at 10" in text
+        and "no_eval` |" not in text
+    )
+    with pytest.raises(SystemExit, match="threshold"):
+        tts.main([a, "--threshold", "95", "--out", str(out)])
