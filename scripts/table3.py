@@ -110,6 +110,11 @@ def eval_from_json(res: dict[str, Any]) -> tuple[dict[str, float], int]:
 RunFiles = tuple[RunRecord, list[dict[str, str]]]
 
 
+def _task(env_label: dict[str, Any]) -> dict[str, Any]:
+    """An env label without ``obs_type``: the observations an evaluation builds do not change the task."""
+    return {k: v for k, v in env_label.items() if k != "obs_type"}
+
+
 def read_run_files(run_dir: str) -> RunFiles:
     """The run's record (``mjxcath.cli.runs.read_run``) and the rows of its ``progress.csv``."""
     return runs.read_run(run_dir), read_progress(os.path.join(run_dir, "progress.csv"))
@@ -134,7 +139,9 @@ def read_run(run_dir: str, sampled: bool = False, files: RunFiles | None = None)
         with open(eval_json) as f:
             evaluated = json.load(f)
         made_with = runs.env_of_eval(evaluated)
-        if made_with is not None and made_with != label:  # e.g. an ad hoc evaluation with another preset
+        # the same task: only which observations the env builds may differ (an actor on the pixels of a run whose
+        # critic had the state is evaluated on the pixels env alone); e.g. another preset is another task
+        if made_with is not None and _task(made_with) != _task(label):
             if sampled:
                 raise ValueError(f"{eval_json} was made with other env settings than the run's")
             print(

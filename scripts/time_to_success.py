@@ -96,7 +96,7 @@ def markdown(rows: list[dict[str, Any]], threshold: float) -> str:
         best = f"{100 * b['success']:.0f} % at {int(b['step']):,}"
         fin = "-" if r["final"] is None else f"{r['final']['success_rate']:.0f} % of {r['final']['episodes']}"
         lines.append(
-            f"| `{r['run']}` | {r['algo'].upper()} | {r['phantom']} | {r['obs_type']} | {r['num_envs'] or '-'} | "
+            f"| `{r['run']}` | {(r['algo'] or '?').upper()} | {r['phantom']} | {r['obs_type']} | {r['num_envs'] or '-'} | "
             f"{r['device']} | {first} | {when} | {rate} | {held} | {best} | {fin} |"
         )
     return "\n".join(lines)

@@ -536,6 +536,11 @@ def test_table3_training_end_and_mismatched_eval_json(tmp_path):
     open(os.path.join(d, "eval.json"), "w").write(json.dumps({"summary": summary, "run_args": other}))
     run = table3.read_run(d)  # run_args.json has env_kw {}: the ad hoc evaluation is not the run's
     assert run["eval_source"] == "trainer" and run["eval"]["eval/success_rate"] == 0.25
+    # only the observations differ (an asymmetric run's pixel actor on the pixels env): the same task, taken
+    pixels = {"env": "navigate", "phantom": "arch1", "obs_type": "pixels", "env_kw": {}}
+    open(os.path.join(d, "eval.json"), "w").write(json.dumps({"summary": summary, "run_args": pixels}))
+    run = table3.read_run(d)
+    assert run["eval_source"] == "evaluate.py" and run["eval"]["eval/success_rate"] == 1.0
 
 
 def test_inspect_policy_flags_a_saturated_actor_and_reads_ppo_std(tmp_path):

@@ -385,3 +385,5 @@ def test_reset_on_a_given_arch_and_evaluations_that_cover_the_pool_in_turn():
     single = mjxcath.make("navigate", impl="c", sim="tiny", obs_type="state")
     with pytest.raises(ValueError, match="needs a phantom pool"):
         single.reset(jax.random.PRNGKey(0), 0)
+    with pytest.raises(ValueError, match="arches 0..1"):
+        env.reset(jax.random.PRNGKey(0), 2)

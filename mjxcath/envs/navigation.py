@@ -391,6 +391,8 @@ class CatheterNavigation(Env):
         theirs."""
         if arch is not None and self.pool is None:
             raise ValueError("reset(arch=...) needs a phantom pool (NavConfig.arch_pool or arch_pool_extra)")
+        if isinstance(arch, int) and not 0 <= arch < len(self.pool):  # a traced index cannot be checked here
+            raise ValueError(f"reset(arch={arch}): the pool has arches 0..{len(self.pool) - 1}")
         rng, k_reset, k_stagger = jax.random.split(rng, 3)
         mocap, qpos = self._initial_configuration(k_reset)
         if arch is None:
