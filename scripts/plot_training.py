@@ -90,11 +90,11 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 200) -> di
         return {"step": s, "mean": v, "lo": v, "hi": v}
     lo_s = max(s[0] for s, _ in curves)
     hi_s = min(s[-1] for s, _ in curves)
-    own = np.unique(np.concatenate([s for s, _ in curves]))
-    own = own[(own >= lo_s) & (own <= hi_s)]
     if hi_s <= lo_s:
         grid = np.array([lo_s])
     else:
+        own = np.unique(np.concatenate([s for s, _ in curves]))
+        own = own[(own >= lo_s) & (own <= hi_s)]
         grid = own if len(own) <= num else np.linspace(lo_s, hi_s, num)
     ys = np.stack([np.interp(grid, s, v) for s, v in curves])
     return {"step": grid, "mean": ys.mean(axis=0), "lo": ys.min(axis=0), "hi": ys.max(axis=0)}

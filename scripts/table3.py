@@ -200,10 +200,11 @@ def table(runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
         }
         cells = [phantom, algo.upper(), f"`{sim}`", ",".join(str(s) for s in row["seeds"])]
         finite_steps = [x for x in row["steps"] if x is not None and math.isfinite(x)]
-        lo, hi = (int(min(finite_steps)), int(max(finite_steps))) if finite_steps else (0, 0)
-        cells += [
-            ("-" if not finite_steps else f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}")
-        ]  # seeds stopped early
+        if not finite_steps:
+            cells += ["-"]
+        else:  # a range where seeds stopped at different steps
+            lo, hi = int(min(finite_steps)), int(max(finite_steps))
+            cells += [f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"]
         cells += [",".join(sorted({str(r["eval_episodes"]) for r in rs}))]
         for name, key, scale, digits in COLUMNS:
             vals = [r["eval"].get(key, math.nan) * scale for r in rs]

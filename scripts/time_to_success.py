@@ -60,8 +60,6 @@ def run_row(run_dir: str, threshold: float) -> dict[str, Any]:
         "seed": record.loop.get("seed", 0),
         **reach(rows, threshold),
     }
-    first_row_time = next((_num(r.get("time")) for r in rows if math.isfinite(_num(r.get("time")))), math.nan)
-    out["first_row_time"] = first_row_time
     f = out["first"]
     out["steps_per_s"] = f["step"] / f["time"] if f and f["time"] > 0 else math.nan
     prov = os.path.join(run_dir, "provenance.json")
