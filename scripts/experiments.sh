@@ -58,7 +58,8 @@ ladder)
   # on the state + proprioception), ppo_pixels_PHANTOM (PPO, 1024 envs), ddpg_demos_PHANTOM (ddpg_pixels_PHANTOM started
   # from the scripted expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and
   # behaviour cloning"), ppo_demos_PHANTOM (PPO from pixels, 256 envs, started from the same clone with a value warm-up:
-  # docs/RESULTS.md rung 2f) and main (the README's main job: `mjxcath-train --num-envs 1024`, the built-in defaults).
+  # docs/RESULTS.md rung 2f; PHANTOM may be pool: the expert follows each episode's arch) and main (the README's
+  # main job: `mjxcath-train --num-envs 1024`, the built-in defaults).
   # PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at every reset. Then, per
   # phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from the same resets (each run's
   # eval.json / eval.md; the asymmetric actor needs only the pixels env; pool runs: `generalise` evaluates them),
@@ -107,15 +108,17 @@ ladder)
       demo="$RUNS/demos/$phantom.npz" clone="$RUNS/bc_$phantom"
       (
         exec 9> "$RUNS/demos_$phantom.lock" && flock 9  # one recording and one clone per phantom, however many seeds
-        [ -f "$demo" ] || python scripts/record_demos.py --env.phantom "$phantom" --num-envs 256 --num-steps 600 \
+        # shellcheck disable=SC2046
+        [ -f "$demo" ] || python scripts/record_demos.py $(envflags "$phantom") --num-envs 256 --num-steps 600 \
           --out "$demo" > "$RUNS/demos_$phantom.log" 2>&1
         [ -f "$clone/policy.npz" ] || python scripts/train_bc.py "$demo" --out "$clone" > "$clone.log" 2>&1
         flock -u 9
+        # shellcheck disable=SC2046
         if [[ $r == ddpg_* ]]; then
-          rung "$name" "$seed" "${ddpg[@]}" --env.phantom "$phantom" --warmup-steps 0 \
+          rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") --warmup-steps 0 \
             --init-actor "$clone/policy.npz" --demos "$demo"
         else
-          rung "$name" "$seed" ppo --env.phantom "$phantom" --num-envs 256 --total-steps 1000000 \
+          rung "$name" "$seed" ppo $(envflags "$phantom") --num-envs 256 --total-steps 1000000 \
             --init-actor "$clone/policy.npz" --no-normalize-observations --init-noise-std 0.3 \
             --learning-rate 1e-4 --reward-normalization --value-network.init orthogonal \
             --value-network.head-init-scale 1.0 --value-warmup-steps 100000 --eval-every 200000 \
@@ -155,13 +158,14 @@ ladder)
   ;;
 generalise)
   # docs/RESULTS.md "Across arches": DDPG (seeds 0 and 1) and PPO from pixels on a pool of ARCHES sampled arches
-  # (the ladder's ddpg_pixels_pool and ppo_pixels_pool rungs; runs stopped earlier go on from their checkpoints),
+  # (the ladder's ddpg_pixels_pool and ppo_demos_pool rungs: PPO from the clone of the scripted expert's
+  # demonstrations on the pool, as rung 4d on arch2; runs stopped earlier go on from their checkpoints),
   # then each of them and of GEN_RUNS on 20 held-out arches (seed 1000) and on arch1 / arch2
   # (scripts/generalisation.py: success per arch), beside the scripted expert on the same arches
   # (scripts/expert_reach.py's committed reach.json: the expert does not depend on the observation)
-  RUNGS="ddpg_pixels_pool ddpg_pixels_pool:1 ppo_pixels_pool" bash "$0" ladder
+  RUNGS="ddpg_pixels_pool ddpg_pixels_pool:1 ppo_demos_pool" bash "$0" ladder
   # shellcheck disable=SC2086
-  python scripts/generalisation.py "$RUNS/ddpg_pixels_pool" "$RUNS/ddpg_pixels_pool_s1" "$RUNS/ppo_pixels_pool" \
+  python scripts/generalisation.py "$RUNS/ddpg_pixels_pool" "$RUNS/ddpg_pixels_pool_s1" "$RUNS/ppo_demos_pool" \
     ${GEN_RUNS:-} --episodes 100 --reach results/generalisation_state_cpu/reach.json --out "$RUNS/generalisation"
   ;;
 *)

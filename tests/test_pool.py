@@ -107,6 +107,41 @@ def test_pool_env_in_arch_k_steps_as_the_env_of_arch_k():
         np.testing.assert_array_equal(sp.reward, ss.reward)  # eq. (1) and the shaping of this arch
 
 
+def test_the_expert_drives_each_pool_arch_as_on_the_env_of_that_arch():
+    """The scripted expert on a pool follows each episode's arch: on the pool env's arch1 / arch2 episodes it
+    acts as it does on the arch1 / arch2 envs, step for step, and it reaches both targets."""
+    kw = dict(KW, train_episode_steps=None)  # evaluation episodes: ended by the target or 2,000 steps
+    pool_env = mjxcath.make("navigate", impl="c", arch_pool_extra=("arch1", "arch2"), **kw)
+    pooled = ScriptedExpert(pool_env)
+    assert len(pooled.routes) == 2
+    keys = keys_for_arches(pool_env, [0, 1])
+    for arch, name, key in zip((0, 1), ("arch1", "arch2"), keys, strict=True):
+        assert int(jax.jit(pool_env.reset)(key).info["arch"]) == arch
+        single = mjxcath.make("navigate", impl="c", phantom=name, **kw)
+        own = ScriptedExpert(single)
+        runs = []
+        for env, expert in ((pool_env, pooled), (single, own)):
+            act, step = jax.jit(expert.act), jax.jit(env.step)
+            state, memory, actions, won = jax.jit(env.reset)(key), expert.init(), [], False
+            for _ in range(600):
+                action, memory = act(state, memory)
+                state = step(state, action)
+                actions.append(np.asarray(action))
+                won = won or bool(state.metrics["success"] > 0)
+                if bool(state.done > 0):
+                    break
+            runs.append((np.array(actions), won))
+        (a_pool, won_pool), (a_own, won_own) = runs
+        np.testing.assert_array_equal(a_pool, a_own)
+        assert won_pool and won_own, f"the expert should reach {name}'s BCA within 600 steps"
+        # the wrong-branch test reads the episode's arch: arch2's LCCA is a wrong branch on arch2 only
+    lcca2 = jnp.asarray(get_phantom("arch2").centerlines["lcca"][-5, :3], jnp.float32)
+    assert bool(pooled.in_wrong_branch(lcca2, 1))
+    assert bool(
+        ScriptedExpert(mjxcath.make("navigate", impl="c", phantom="arch2", **KW)).in_wrong_branch(lcca2)
+    )
+
+
 def test_pool_warp_batched_model_matches_c():
     """MuJoCo Warp with the pool's wall fields batched per env: two envs in two arches, like MuJoCo C."""
     kw = dict(arch_pool=1, arch_pool_seed=5, arch_pool_extra=("arch2",), num_envs=2, **KW)
@@ -164,9 +199,6 @@ def test_pool_config_errors():
         NavConfig(arch_pool=2, arch_pool_types=(4,))
     with pytest.raises(ValueError, match="arch_pool must be >= 0"):
         NavConfig(arch_pool=-1)
-    env = mjxcath.make("navigate", impl="c", sim="tiny", arch_pool_extra=("arch1",), obs_type="state")
-    with pytest.raises(ValueError, match="draws its phantom from a pool"):
-        ScriptedExpert(env)
     cath, phys = get_sim_preset("tiny")
     tube = get_phantom("tube")
     with pytest.raises(ValueError, match="share the insertion point"):

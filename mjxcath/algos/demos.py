@@ -202,6 +202,11 @@ SAME_TASK = (
     "divergence",
     "lumen_exit_penalty",
     "force_penalty",
+    "arch_pool",
+    "arch_pool_seed",
+    "arch_pool_types",
+    "arch_pool_extra",
+    "pool_view",
 )
 
 

@@ -15,13 +15,16 @@ never sees these. Each control step it decides, in this order:
    and the direction to the look-ahead point (perpendicular to the same axis), clipped to [-1, 1].
 
 ``ScriptedExpert.act`` is pure and batched by ``jax.vmap`` like the env; the memory (best arc so far, steps
-stalled, retraction steps left) restarts whenever the env's previous step ended an episode (``state.done``).
+stalled, retraction steps left) restarts whenever the env's previous step ended an episode (``state.done``). On
+an env with a phantom pool (``NavConfig.arch_pool``, ``arch_pool_extra``) it follows the centerlines of each
+episode's arch (``state.info["arch"]``): every pool phantom's route is built once, and a step picks its arch's.
 ``mjxcath.algos.demos.record_expert`` runs it over a batch and keeps its episodes as demonstrations.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +34,7 @@ from flax import struct
 from mjxcath.envs.base import State
 from mjxcath.envs.geodesic import GeodesicPath
 from mjxcath.envs.navigation import CatheterNavigation
+from mjxcath.sim.phantoms import Phantom
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,48 +93,59 @@ class ExpertMemory:
     """Steps of pulling left."""
 
 
+Branch = tuple[GeodesicPath, jax.Array, jax.Array, jax.Array]
+"""Another branch than the target's: its path, and at its vertices' arc lengths how far each lies from the nearest
+vertex inside the target's tube (0 for those inside) and its radius."""
+
+
+def other_branches(phantom: Phantom, target_name: str, path: GeodesicPath) -> list[Branch]:
+    """Every centerline and lumen line of ``phantom`` but the target's that leaves the target's path ``path``."""
+    out: list[Branch] = []
+    others = list(phantom.centerlines.items()) + list((phantom.lumen or {}).items())
+    for name, other in others:
+        other = np.asarray(other, np.float64)
+        if name == target_name or len(other) < 2:
+            continue
+        arcs = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(other[:, :3], axis=0), axis=1))])
+        lateral = np.asarray(jax.vmap(path.project)(jnp.asarray(other[:, :3], jnp.float32))[1])
+        inside = lateral <= other[:, 3]
+        if inside.all():
+            continue  # runs inside the target's path all along
+        depth = (
+            np.min(np.abs(arcs[:, None] - arcs[inside][None, :]), axis=1)
+            if inside.any()
+            else np.full(len(arcs), np.inf)
+        )
+        branch = GeodesicPath(other[:, :3], other[-1, :3])
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        out.append((branch, f32(arcs), f32(depth), f32(other[:, 3])))
+    return out
+
+
 class ScriptedExpert:
-    """The expert of the module docstring for one env (its phantom, target and wire)."""
+    """The expert of the module docstring for one env (its phantom or phantom pool, target and wire)."""
 
     def __init__(self, env: CatheterNavigation, config: ExpertConfig = ExpertConfig()) -> None:
-        if env.pool is not None:
-            raise ValueError(
-                "the scripted expert follows one phantom's centerlines; this env draws its phantom from a pool "
-                "(arch_pool, arch_pool_extra): use an env of one phantom"
-            )
-        if env._path is None:
-            raise ValueError(
-                f"the scripted expert follows the centerline to the target {env.target_name!r}, and phantom "
-                f"{env.scene.phantom.name!r} has none (it has centerlines for {sorted(env.scene.phantom.centerlines)})"
-            )
+        phantoms = [sc.phantom for sc in env.pool.scenes] if env.pool is not None else [env.scene.phantom]
+        for phantom in phantoms:
+            if env.target_name not in phantom.centerlines:
+                raise ValueError(
+                    f"the scripted expert follows the centerline to the target {env.target_name!r}, and phantom "
+                    f"{phantom.name!r} has none (it has centerlines for {sorted(phantom.centerlines)})"
+                )
         n_links = len(env.scene.catheter_geoms)
         if config.tip_link >= n_links:
             raise ValueError(
                 f"ExpertConfig.tip_link must be < the wire's {n_links} links, got {config.tip_link}"
             )
-        self.env, self.config, self.path = env, config, env._path
-        # every other branch: its path, and along it (at its vertices' arc lengths) its radius and how far each
-        # vertex lies from the nearest vertex inside the target's tube (0 for those inside)
-        self._branches: list[tuple[GeodesicPath, jax.Array, jax.Array, jax.Array]] = []
-        phantom = env.scene.phantom
-        others = list(phantom.centerlines.items()) + list((phantom.lumen or {}).items())
-        for name, other in others:
-            other = np.asarray(other, np.float64)
-            if name == env.target_name or len(other) < 2:
-                continue
-            arcs = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(other[:, :3], axis=0), axis=1))])
-            lateral = np.asarray(jax.vmap(self.path.project)(jnp.asarray(other[:, :3], jnp.float32))[1])
-            inside = lateral <= other[:, 3]
-            if inside.all():
-                continue  # runs inside the target's path all along
-            depth = (
-                np.min(np.abs(arcs[:, None] - arcs[inside][None, :]), axis=1)
-                if inside.any()
-                else np.full(len(arcs), np.inf)
-            )
-            branch = GeodesicPath(other[:, :3], other[-1, :3])
-            f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-            self._branches.append((branch, f32(arcs), f32(depth), f32(other[:, 3])))
+        self.env, self.config = env, config
+        #: per phantom (one without a pool; a pool's in pool order): the target's path and the other branches
+        self.routes: list[tuple[GeodesicPath, list[Branch]]] = []
+        for k, phantom in enumerate(phantoms):
+            target = np.asarray(env.target_of(None if env.pool is None else k))
+            path = GeodesicPath(np.asarray(phantom.centerlines[env.target_name])[:, :3], target)
+            self.routes.append((path, other_branches(phantom, env.target_name, path)))
+        self.path = self.routes[0][0]
 
     def init(self) -> ExpertMemory:
         """One env's memory at the start of an episode."""
@@ -140,20 +155,30 @@ class ScriptedExpert:
             retract=jnp.zeros((), jnp.int32),
         )
 
-    def in_wrong_branch(self, head: jax.Array) -> jax.Array:
-        """bool: the head (3,) is inside another branch than the target's (module docstring, rule 1)."""
-        if not self._branches:
-            return jnp.zeros((), bool)
-        _, lateral_target = self.path.project(head)
-        flags = []
-        for branch, arcs, depth, radius in self._branches:
-            s, lateral = branch.project(head)
+    def in_wrong_branch(self, head: jax.Array, arch: int | jax.Array | None = None) -> jax.Array:
+        """bool: the head (3,) is inside another branch than the target's (module docstring, rule 1); ``arch``:
+        the pool phantom's (None: the env's one phantom)."""
+        return self._route_terms(head, arch)[2]
+
+    def _route_terms(self, head: jax.Array, arch: int | jax.Array | None) -> tuple[jax.Array, ...]:
+        """``(arc length along the target's path, the point look_ahead past it, in a wrong branch)`` of the head
+        on phantom ``arch``'s route (a pool: ``lax.switch`` over the routes)."""
+        fns = [functools.partial(self._terms_on, path, branches) for path, branches in self.routes]
+        if arch is None or len(fns) == 1:
+            return fns[0](head)
+        return jax.lax.switch(jnp.asarray(arch, jnp.int32), fns, head)
+
+    def _terms_on(self, path: GeodesicPath, branches: list[Branch], head: jax.Array) -> tuple[jax.Array, ...]:
+        s, lateral_target = path.project(head)
+        flags = [jnp.zeros((), bool)]
+        for branch, arcs, depth, radius in branches:
+            sb, lateral = branch.project(head)
             flags.append(
-                (jnp.interp(s, arcs, depth) > self.config.enter)
-                & (lateral < jnp.interp(s, arcs, radius) * self.config.wrong_branch_margin)
+                (jnp.interp(sb, arcs, depth) > self.config.enter)
+                & (lateral < jnp.interp(sb, arcs, radius) * self.config.wrong_branch_margin)
                 & (lateral < lateral_target)
             )
-        return jnp.any(jnp.stack(flags))
+        return s, path.point_at(s + self.config.look_ahead), jnp.any(jnp.stack(flags))
 
     def act(self, state: State, memory: ExpertMemory) -> tuple[jax.Array, ExpertMemory]:
         """``(action (2,), memory)`` for one env's ``state``."""
@@ -161,18 +186,17 @@ class ScriptedExpert:
         memory = jax.tree.map(lambda fresh, m: jnp.where(state.done > 0, fresh, m), self.init(), memory)
         ro = self.env.physics.readout(state.data)
         head = ro.head
-        s, _ = self.path.project(head)
+        s, ahead_point, wrong = self._route_terms(head, state.info.get("arch"))
         axis = ro.cath_axis[-c.tip_link]
         bend = head - ro.cath_pos[-c.tip_link]
         bend = bend - jnp.dot(bend, axis) * axis
-        ahead = self.path.point_at(s + c.look_ahead) - head
+        ahead = ahead_point - head
         ahead = ahead - jnp.dot(ahead, axis) * axis
         angle = jnp.arctan2(jnp.dot(axis, jnp.cross(bend, ahead)), jnp.dot(bend, ahead))
 
         progress = s > memory.best_arc + c.progress
         best = jnp.where(progress, s, memory.best_arc)
         stalled = jnp.where(progress, 0, memory.stalled + 1)
-        wrong = self.in_wrong_branch(head)
         retract = jnp.where(
             wrong & (memory.retract == 0), c.retract_steps, jnp.maximum(memory.retract - 1, 0)
         )
