@@ -13,15 +13,14 @@ a step logged twice (a resumed run) keeps its last row.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import os
 import sys
 from typing import Any
 
 import numpy as np
 
+from mjxcath.cli import runs
 from mjxcath.cli.runs import read_run
 
 REWARD_KEY = "train/episode_reward"
@@ -37,19 +36,11 @@ PANELS = (
 
 
 def read_curve(path: str, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(steps (n,), values (n,))`` of ``key`` in a progress.csv, sorted by step, NaN/empty rows dropped, the
-    last row kept for a repeated step."""
-    by_step: dict[float, float] = {}
-    with open(path) as f:
-        for row in csv.DictReader(f):
-            raw = row.get(key, "")
-            if raw in ("", None):
-                continue
-            v = float(raw)
-            if math.isfinite(v):
-                by_step[float(row["step"])] = v
-    steps = np.array(sorted(by_step), np.float64)
-    return steps, np.array([by_step[s] for s in steps], np.float64)
+    """``(steps (n,), values (n,))`` of ``key`` in a progress.csv (or a run directory's), sorted by step, rows
+    without a finite value dropped, the last row kept for a repeated step (``runs.by_step``)."""
+    rows = runs.by_step(runs.read_progress(path), key)
+    steps = np.array([runs.number(r["step"]) for r in rows], np.float64)
+    return steps, np.array([runs.number(r[key]) for r in rows], np.float64)
 
 
 # LoopConfig fields that say how a run is kept, not what it learns: runs differing only in these (and the seed) are
@@ -146,17 +137,17 @@ def plot(run_dirs: list[str], out: str) -> str:
     )
     for row, ph in enumerate(phantoms):
         sib = list(groups[ph].values())
-        for runs in sib:
-            label = group_label(runs, sib)
+        for group in sib:
+            label = group_label(group, sib)
             for col, (key, _, _) in enumerate(PANELS):
-                agg = aggregate([read_curve(os.path.join(r["dir"], "progress.csv"), key) for r in runs])
+                agg = aggregate([read_curve(os.path.join(r["dir"], "progress.csv"), key) for r in group])
                 if not len(agg["step"]):
                     continue
                 scale = 100.0 if key == SUCCESS_KEY else 1.0
                 ax = axes[row, col]
                 marker = "o" if key == SUCCESS_KEY else None
                 (line,) = ax.plot(agg["step"], scale * agg["mean"], marker=marker, ms=4, label=label)
-                if len(runs) > 1:
+                if len(group) > 1:
                     ax.fill_between(
                         agg["step"], scale * agg["lo"], scale * agg["hi"], alpha=0.2, color=line.get_color()
                     )

@@ -21,7 +21,6 @@ included; the final evaluation not, unless the trainer logged it in the training
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -46,20 +45,13 @@ COLUMNS: tuple[tuple[str, str, float, int], ...] = (
 )
 
 
-def read_progress(progress_csv: str) -> list[dict[str, str]]:
-    """The rows of a progress.csv."""
-    with open(progress_csv) as f:
-        return list(csv.DictReader(f))
-
-
 def final_eval(rows: list[dict[str, str]]) -> dict[str, float]:
-    """The last of a progress.csv's rows (``read_progress``) that has an evaluation (``eval/success_rate``), as
-    floats (NaN if empty)."""
-    evals = [r for r in rows if r.get("eval/success_rate", "") not in ("", None)]
+    """The evaluation (``eval/success_rate``) row of a progress.csv's rows (``runs.read_progress``) at its last
+    evaluated step, as floats (NaN if empty)."""
+    evals = runs.by_step(rows)
     if not evals:
         raise ValueError("progress.csv has no evaluation row (column eval/success_rate)")
-    last = evals[-1]
-    return {k: (float(v) if v not in ("", None) else math.nan) for k, v in last.items()}
+    return {k: runs.number(v) for k, v in evals[-1].items()}
 
 
 #: evaluate.py summary key -> the trainer's progress.csv key (success % is converted separately)
@@ -75,13 +67,13 @@ EVAL_JSON_KEYS: tuple[tuple[str, str], ...] = (
 
 def training_end(rows: list[dict[str, str]]) -> dict[str, float]:
     """``step`` (the largest logged) and ``time`` of the end of training in a progress.csv's rows
-    (``read_progress``).
+    (``runs.read_progress``).
 
     ``time`` is that of the last row at the final step without an evaluation (DDPG logs the final evaluation as a
     row of its own: training wall clock, compile included, the final evaluation not); when the final step's only
     row holds an evaluation too (PPO logs both in one row) it is that row's time, and ``time_includes_eval`` is 1.
     NaN where the file has no rows."""
-    num = lambda v: float(v) if v not in ("", None) else math.nan
+    num = runs.number
     steps = [num(r.get("step")) for r in rows]
     finite = [x for x in steps if math.isfinite(x)]
     if not finite:
@@ -117,7 +109,7 @@ def _task(env_label: dict[str, Any]) -> dict[str, Any]:
 
 def read_run_files(run_dir: str) -> RunFiles:
     """The run's record (``mjxcath.cli.runs.read_run``) and the rows of its ``progress.csv``."""
-    return runs.read_run(run_dir), read_progress(os.path.join(run_dir, "progress.csv"))
+    return runs.read_run(run_dir), runs.read_progress(run_dir)
 
 
 def read_run(run_dir: str, sampled: bool = False, files: RunFiles | None = None) -> dict[str, Any]:

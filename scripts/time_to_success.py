@@ -13,7 +13,6 @@ threshold. A run that never reached it shows its best evaluation. Writes OUT.md 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -23,21 +22,16 @@ from typing import Any
 from mjxcath.cli import runs
 
 
-def _num(v: Any) -> float:
-    return float(v) if v not in ("", None) else math.nan
-
-
 def reach(rows: list[dict[str, str]], threshold: float) -> dict[str, Any]:
     """``{first, best, evals, held}`` of a progress.csv's rows: ``first`` the first evaluation at or above
     ``threshold`` as ``{step, time, success}`` (None if none), ``best`` the best evaluation (the first of equals),
     ``evals`` how many evaluation rows there are, ``held`` whether every evaluation after ``first`` stayed at or
     above ``threshold``. Rows at one step: the last kept, as ``plot_training`` does."""
-    by_step: dict[float, dict[str, float]] = {}
-    for r in rows:
-        s = _num(r.get("eval/success_rate"))
-        if math.isfinite(s):
-            by_step[_num(r["step"])] = {"step": _num(r["step"]), "time": _num(r.get("time")), "success": s}
-    evals = [by_step[k] for k in sorted(by_step)]
+    num = runs.number
+    evals = [
+        {"step": num(r["step"]), "time": num(r.get("time")), "success": num(r[runs.EVAL_KEY])}
+        for r in runs.by_step(rows)
+    ]
     if not evals:
         raise ValueError("progress.csv has no evaluation row (column eval/success_rate)")
     idx = next((i for i, e in enumerate(evals) if e["success"] >= threshold), None)
@@ -49,8 +43,7 @@ def reach(rows: list[dict[str, str]], threshold: float) -> dict[str, Any]:
 def run_row(run_dir: str, threshold: float) -> dict[str, Any]:
     """One run's row: its settings, ``reach`` of its progress.csv, its device and its final evaluation."""
     record = runs.read_run(run_dir)
-    with open(os.path.join(run_dir, "progress.csv")) as fh:
-        rows = list(csv.DictReader(fh))
+    rows = runs.read_progress(run_dir)
     out: dict[str, Any] = {
         "run": run_dir.rstrip("/"),
         "algo": record.algo,

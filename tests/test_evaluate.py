@@ -18,6 +18,7 @@ import pytest
 from mjxcath.algos.export import export_policy
 from mjxcath.algos.networks import NetworkConfig, PolicyNetwork
 from mjxcath.cli import evaluate
+from mjxcath.cli.runs import by_step, read_progress
 from mjxcath.envs import NavConfig
 from mjxcath.eval import (
     Trajectory,
@@ -269,6 +270,19 @@ def test_plot_training_groups_seeds(tmp_path):
     assert img.ndim == 3 and img.shape[0] > 100
 
 
+def test_progress_rows_by_step_keep_the_last_finite_row_of_each_step(tmp_path):
+    """The one progress.csv reader behind table3, plot_training, time_to_success and mjxcath-eval's training row."""
+    (tmp_path / "progress.csv").write_text(
+        "step,time,eval/success_rate\n"
+        "10,1.0,\n20,2.0,0.25\n30,3.0,nan\n20,2.5,0.5\n40,4.0,1.0\n"  # step 20 again: a resumed run
+    )
+    rows = read_progress(str(tmp_path))  # a run directory or the file itself
+    assert rows == read_progress(str(tmp_path / "progress.csv")) and len(rows) == 5
+    assert [(r["step"], r["time"]) for r in by_step(rows)] == [("20", "2.5"), ("40", "4.0")]
+    assert [r["step"] for r in by_step(rows, "time")] == ["10", "20", "30", "40"]
+    assert by_step(rows, "train/episode_reward") == []  # a column the file lacks
+
+
 def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     import table3
 
@@ -280,7 +294,7 @@ def test_table3_final_eval_mean_std_over_seeds(tmp_path):
     c = _fake_run(
         tmp_path, "ppo_s0", "ppo", 0, [{"step": 30, "train/episode_reward": -3}]
     )  # no eval: skipped
-    rows_a = table3.read_progress(os.path.join(a, "progress.csv"))
+    rows_a = read_progress(a)
     assert table3.final_eval(rows_a)["eval/success_rate"] == 0.5  # the last eval row
     runs = [table3.read_run(d) for d in (a, b)]
     md, rows = table3.table(runs)
@@ -519,12 +533,12 @@ def test_table3_training_end_and_mismatched_eval_json(tmp_path):
 
     p = tmp_path / "progress.csv"
     p.write_text("step,time,eval/success_rate\n10,1.0,\n20,2.0,\n20,3.5,0.5\n")  # DDPG: final eval row apart
-    end = table3.training_end(table3.read_progress(str(p)))
+    end = table3.training_end(read_progress(str(p)))
     assert end == {"step": 20.0, "time": 2.0, "time_includes_eval": 0.0}
     p.write_text(
         "step,time,eval/success_rate\n10,1.0,\n20,3.5,0.5\n"
     )  # PPO: the last iteration's row has both
-    end = table3.training_end(table3.read_progress(str(p)))
+    end = table3.training_end(read_progress(str(p)))
     assert end == {"step": 20.0, "time": 3.5, "time_includes_eval": 1.0}
     d = _fake_run(
         tmp_path, "ppo_s0", "ppo", 0, [{"step": 30, "eval/success_rate": 0.25}]

@@ -16,19 +16,17 @@ if TYPE_CHECKING:
 
 
 def training_eval(run_dir: str | None) -> dict[str, float] | None:
-    """The last ``eval/*`` row of the run's progress.csv (the training-time evaluation), if any."""
-    import csv
+    """The ``eval/*`` row of the run's progress.csv at its last evaluated step (the training-time evaluation), if
+    any."""
+    from mjxcath.cli import runs
 
-    path = None if run_dir is None else os.path.join(run_dir, "progress.csv")
+    path = None if run_dir is None else os.path.join(run_dir, runs.PROGRESS_FILE)
     if path is None or not os.path.exists(path):
         return None
-    last = None
-    with open(path) as f:
-        for row in csv.DictReader(f):
-            if row.get("eval/success_rate"):
-                last = row
-    if last is None:
+    evals = runs.by_step(runs.read_progress(path))
+    if not evals:
         return None
+    last = evals[-1]
     keys = (
         "step",
         "eval/episode_reward",

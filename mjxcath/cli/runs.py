@@ -6,7 +6,8 @@ Layout of ``runs/<name>/``::
                     #  "env": {NavConfig} | null, "probe": "bandit" | null}: the whole config tree of the run
     checkpoints/    # orbax checkpoints of the full training state (mjxcath.algos.checkpoint)
     policy.npz      # the deterministic policy (mjxcath.policy_file), with the NavConfig in its meta
-    progress.csv, tb/, eval.json, eval.md
+    progress.csv    # one row per logged interval: step, time, train/*, eval/* (read_progress, by_step)
+    tb/, eval.json, eval.md
 
 Runs written before the config tree kept the env settings in ``run_args.json`` (``env``, ``phantom``,
 ``target``, ``obs_type``, ``env_kw``) and the run settings inside ``config``; ``read_run`` reads both forms.
@@ -14,8 +15,10 @@ Runs written before the config tree kept the env settings in ``run_args.json`` (
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
+import math
 import os
 from typing import Any
 
@@ -23,6 +26,9 @@ from mjxcath.algos.checkpoint import CONFIG_FILE, config_from_dict, split_config
 from mjxcath.fileio import atomic_open
 
 LEGACY_ENV_FILE = "run_args.json"
+PROGRESS_FILE = "progress.csv"
+EVAL_KEY = "eval/success_rate"
+"""The column every evaluation row of a progress.csv fills (the trainer's in-training evaluations)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,3 +133,27 @@ def make_env(env: Any, probe: str | None, num_envs: int, training: bool = False)
     from mjxcath.envs import CatheterNavigation
 
     return CatheterNavigation(dataclasses.replace(env, num_envs=num_envs), training=training)
+
+
+def read_progress(path: str) -> list[dict[str, str]]:
+    """The rows of a progress.csv as written (strings; an empty cell is a column not logged in that row). ``path``:
+    the file, or a run directory holding one."""
+    if os.path.isdir(path):
+        path = os.path.join(path, PROGRESS_FILE)
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def number(value: str | None) -> float:
+    """A progress.csv cell as a float (NaN for an empty cell)."""
+    return float(value) if value not in ("", None) else math.nan
+
+
+def by_step(rows: list[dict[str, str]], key: str = EVAL_KEY) -> list[dict[str, str]]:
+    """The rows (``read_progress``) with a finite ``key``, one per step, sorted by step: of a step logged more than
+    once (a resumed run logs its resume step again) the last. The default ``key``: the evaluation rows."""
+    last: dict[float, dict[str, str]] = {}
+    for row in rows:
+        if math.isfinite(number(row.get(key))):
+            last[number(row["step"])] = row
+    return [last[s] for s in sorted(last)]
