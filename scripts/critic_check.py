@@ -68,12 +68,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"{args.run_dir}: {record.algo}, {args.episodes} episodes, {ended:.0%} ended within {args.max_steps} steps"
     )
-    print("| step | episodes running | value | return-to-go | calibration |")
+    print("| step | episodes running | value | return-to-go | calibration ± its standard error |")
     print("|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['step']:.0f} | {r['episodes']:.0f} | {r['value']:.3f} | {r['return_to_go']:.3f} "
-            f"| {r['calibration']:+.1%} |"
+            f"| {r['calibration']:+.1%} ± {r['calibration_se']:.1%} |"
         )
     if args.json:
         with open(args.json, "w") as f:

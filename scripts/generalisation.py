@@ -2,7 +2,8 @@
 
     python scripts/generalisation.py runs/ddpg_pool runs/ddpg_pixels_arch1 runs/ddpg_pixels_arch2 --out runs/gen
 
-For every run (a run directory with ``policy.npz`` and ``config.json``), ``mjxcath-eval`` on
+For every run (a run directory of ``mjxcath-train`` with ``policy.npz`` and ``config.json``, or a behaviour clone's
+folder of ``scripts/train_bc.py``), ``mjxcath-eval`` on
   * ``heldout``: a pool of ``--heldout`` procedural arches drawn with ``--heldout-seed`` (never seen in training
     if the seed differs from the training pool's), ``--episodes`` episodes, episode i on arch i mod the pool size
     (``mjxcath-eval``'s default: every arch the same number of episodes, within one);
@@ -30,15 +31,29 @@ import numpy as np
 from mjxcath.cli import evaluate
 
 
-def run_env(run: str) -> dict:
-    """The env config a run was trained on (its ``config.json``)."""
+def run_env(run: str) -> tuple[str, dict]:
+    """``(what mjxcath-eval evaluates, the env config the policy was trained on)`` of a run: an mjxcath-train run
+    directory (its ``config.json``'s ``env``) as it is, a behaviour clone's folder (``scripts/train_bc.py``) as its
+    ``policy.npz``, whose meta records the env of the demonstrations. Exits with what was expected otherwise."""
+    from mjxcath.policy_file import PolicyFileError, read_meta
+
     path = os.path.join(run, "config.json")
-    if not os.path.exists(path):
+    if os.path.exists(path):
+        with open(path) as f:
+            env = json.load(f).get("env")
+        if env:
+            return run, env
+    policy = os.path.join(run, "policy.npz")
+    try:
+        env = read_meta(policy).get("env") if os.path.exists(policy) else None
+    except PolicyFileError as exc:
+        raise SystemExit(f"generalisation: {policy}: {exc}") from None
+    if not env:
         raise SystemExit(
-            f"generalisation: {run} has no config.json (a run directory of mjxcath-train is expected)"
+            f"generalisation: {run} records no env: expected a run directory of mjxcath-train (config.json with "
+            "its env) or of scripts/train_bc.py (policy.npz recording the env)"
         )
-    with open(path) as f:
-        return json.load(f)["env"]
+    return policy, env
 
 
 def suites(env: dict, args: argparse.Namespace) -> dict[str, list[str]]:
@@ -214,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.rows:
         with open(path) as f:
             rows += json.load(f)
+    sources = {run: run_env(run) for run in args.runs}  # every run readable before the first evaluation
     for run in args.runs:
-        env = run_env(run)
+        source, env = sources[run]
         name = os.path.basename(os.path.normpath(run))
         pooled = env.get("arch_pool", 0) > 0 or len(env.get("arch_pool_extra", ())) > 0
         trained = (
@@ -229,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             out = os.path.join(args.out, f"{name}_{suite}")
             cmd = [
-                run,
+                source,
                 *flags,
                 "--episodes",
                 str(args.episodes),

@@ -55,8 +55,15 @@ def test_return_to_go_and_table_by_hand() -> None:
     assert [r["step"] for r in rows] == [0.0, 2.0]  # step 4: no episode runs
     assert rows[1]["value"] == 4.0 and rows[1]["return_to_go"] == 10.0 and rows[1]["calibration"] == -0.6
     assert rows[0]["episodes"] == 2.0 and rows[0]["calibration"] == -1.0
+    assert rows[0]["calibration_se"] == 0.0  # the two episodes are the same
     with pytest.raises(ValueError, match="every must be >= 1"):
         value_profile_table(out, every=0)
+    # the standard error of the per-episode differences: values 1 and 3 against returns 2 and 2 differ by -1 and
+    # +1, so the calibration is 0 and its standard error std(ddof=1) / sqrt(2) / |2| = 0.5
+    (row,) = value_profile_table({"value": [[1.0, 3.0]], "return_to_go": [[2.0, 2.0]], "alive": [[1, 1]]}, 1)
+    assert row["calibration"] == 0.0 and row["calibration_se"] == pytest.approx(0.5)
+    (one,) = value_profile_table({"value": [[1.0, 3.0]], "return_to_go": [[2.0, 2.0]], "alive": [[1, 0]]}, 1)
+    assert np.isnan(one["calibration_se"]) and one["calibration"] == -0.5
 
 
 def test_step_zero_is_the_evaluators_check() -> None:
@@ -98,7 +105,7 @@ def test_script_on_a_trained_run(tmp_path: os.PathLike, capsys: pytest.CaptureFi
     learner, ts = ddpg.restore_learner(os.path.join(runs, "pm"), PointMassEnv())
     assert ts.buffer is None and ts.env_state is None and ts.noise is None and ts.stats is None
     assert int(ts.env_steps) == 32 and learner.policy_params(ts) is not None
-    assert "| step | episodes running | value | return-to-go | calibration |" in printed
+    assert "| step | episodes running | value | return-to-go | calibration ± its standard error |" in printed
     saved = json.load(open(out))
     assert saved["rows"][0]["step"] == 0.0 and saved["rows"][0]["episodes"] == 3.0
     assert all(np.isfinite(r["value"]) and np.isfinite(r["return_to_go"]) for r in saved["rows"])

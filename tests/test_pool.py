@@ -261,6 +261,28 @@ def test_generalisation_suites():
     assert gen.rates(res) == {"b": 50.0, "a": 100.0}
 
 
+def test_generalisation_reads_a_training_run_and_a_behaviour_clone(tmp_path):
+    import json
+
+    from mjxcath.policy_file import write_policy
+
+    gen = load_script("generalisation")
+    env = {"phantom": "arch2", "arch_pool": 0, "arch_pool_extra": []}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"algo": "ddpg", "env": env}))
+    assert gen.run_env(str(run)) == (str(run), env)  # mjxcath-eval reads the run directory
+    clone = tmp_path / "bc"
+    clone.mkdir()
+    (clone / "config.json").write_text(json.dumps({"bc": {}, "demos": ["d.npz"]}))  # train_bc.py's: no env
+    meta = {"env": env, "network": {}, "action_size": 2, "output_size": 2, "obs_spec": {}}
+    write_policy(str(clone / "policy.npz"), meta, {"w": np.zeros(2, np.float32)})
+    assert gen.run_env(str(clone)) == (str(clone / "policy.npz"), env)  # ... and the clone's policy file
+    (clone / "policy.npz").unlink()
+    with pytest.raises(SystemExit, match="records no env: expected a run directory of mjxcath-train"):
+        gen.run_env(str(clone))
+
+
 def test_generalisation_adds_the_experts_rows(tmp_path):
     import argparse
     import json

@@ -12,6 +12,7 @@ per-episode maximum) and ``<k>_max_std``; e.g. ``eval/wall_force`` and ``eval/ma
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -166,8 +167,11 @@ def make_value_profile(
 def value_profile_table(profile: dict[str, Any], every: int) -> list[dict[str, float]]:
     """Rows of a ``make_value_profile`` result (host arrays): at steps 0, ``every``, 2 ``every``, ... while
     some episode runs, over the episodes running at that step: ``step``, ``episodes``, ``value`` and
-    ``return_to_go`` (their means) and ``calibration`` = ``(value - return_to_go) / |return_to_go|`` of the
-    means (``eval/critic_calibration``'s form; step 0 is that check)."""
+    ``return_to_go`` (their means), ``calibration`` = ``(value - return_to_go) / |return_to_go|`` of the
+    means (``eval/critic_calibration``'s form; step 0 is that check) and ``calibration_se``, its standard error
+    over the episodes: the standard error of the mean of the per-episode differences ``value - return_to_go``
+    over ``|return_to_go|`` (NaN with one episode). With a few dozen episodes whose returns spread widely (random
+    resets) it is of the order of the 15 % calibration target."""
     if every < 1:
         raise ValueError(f"every must be >= 1 step, got {every}")
     value, to_go, alive = (np.asarray(profile[k], np.float64) for k in ("value", "return_to_go", "alive"))
@@ -177,13 +181,16 @@ def value_profile_table(profile: dict[str, Any], every: int) -> list[dict[str, f
         if not on.any():
             break
         v, g = float(value[t][on].mean()), float(to_go[t][on].mean())
+        diff, n = value[t][on] - to_go[t][on], int(on.sum())
+        se = float(diff.std(ddof=1) / np.sqrt(n)) if n > 1 else math.nan
         rows.append(
             {
                 "step": float(t),
-                "episodes": float(on.sum()),
+                "episodes": float(n),
                 "value": v,
                 "return_to_go": g,
                 "calibration": (v - g) / max(abs(g), 1e-6),
+                "calibration_se": se / max(abs(g), 1e-6),
             }
         )
     return rows

@@ -145,7 +145,6 @@ class ScriptedExpert:
             target = np.asarray(env.target_of(None if env.pool is None else k))
             path = GeodesicPath(np.asarray(phantom.centerlines[env.target_name])[:, :3], target)
             self.routes.append((path, other_branches(phantom, env.target_name, path)))
-        self.path = self.routes[0][0]
 
     def init(self) -> ExpertMemory:
         """One env's memory at the start of an episode."""
