@@ -150,7 +150,7 @@ ladder)
   # the critic-calibration check along whole episodes, from each run's last checkpoint
   for phantom in "${!groups[@]}"; do
     for run in ${groups[$phantom]}; do
-      python scripts/critic_check.py "$run" --episodes 20 --max-steps 600 --json "$run/critic_check.json" \
+      python scripts/critic_check.py "$run" --episodes 100 --max-steps 600 --json "$run/critic_check.json" \
         > "$run/critic_check.md" 2> "$run/critic_check.log" &
     done
   done

@@ -69,6 +69,7 @@ def test_ppo_on_the_pool_starts_from_the_experts_clone_recorded_on_the_pool(tmp_
     evals = [c for c in cmds if c.startswith("mjxcath-eval")]
     assert len(evals) == 1 and "ppo_demos_arch2_s1" in evals[0] and "ppo_demos_pool" not in evals[0]
     checks = [c for c in cmds if "critic_check.py" in c]
+    assert all("--episodes 100" in c for c in checks)  # its standard error well under the 15 % target
     assert sorted(c.split()[2] for c in checks) == [f"{runs}/ppo_demos_arch2_s1", f"{runs}/ppo_demos_pool"]
 
 
