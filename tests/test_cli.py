@@ -196,6 +196,12 @@ def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) 
     assert train.cpu_default(args, {"--num-envs"}) == args
     pixels = train.cpu_default(args, {"--env.obs-type"})  # an observation the user chose stays
     assert pixels.env.obs_type == "pixels"
+    # so do the learner's and the evaluation's values the user gave; the others still get the short run's
+    given = train.parse(["ddpg", "--replay-ratio", "1.0", "--eval-episodes", "100", "--batch-size", "64"])
+    kept = train.cpu_default(given, {"--replay-ratio", "--eval-episodes", "--batch-size"})
+    assert (kept.algo.replay_ratio, kept.algo.batch_size, kept.loop.eval_episodes) == (1.0, 64, 100)
+    assert kept.algo.warmup_steps == train.CPU_ALGO["warmup_steps"]
+    assert kept.loop.eval_max_steps == train.CPU_EVAL_MAX_STEPS and kept.env.obs_type == "state"
     ppo = train.cpu_default(train.parse(["ppo"]), set())
     ppo.algo.check_loop(ppo.loop)  # PPO's minibatches still split the short run's iterations
 

@@ -207,13 +207,19 @@ SUMMARY = (
 )
 
 
+def _not_given(values: dict[str, object], given: set[str]) -> dict[str, object]:
+    """The entries of ``values`` whose flag (``--replay-ratio`` for ``replay_ratio``) is not in ``given``."""
+    return {k: v for k, v in values.items() if "--" + k.replace("_", "-") not in given}
+
+
 def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
     """The run of a machine without an accelerator when the user did not size it (neither ``--num-envs`` nor
     ``--total-steps``): a short learning run that shows the reward moving within minutes. ``CPU_NUM_ENVS`` envs
     for ``CPU_TOTAL_STEPS`` env steps from state observations (rendering and CNN updates on 1024 images take
     seconds per step on a CPU) on MuJoCo C, DDPG's batch, replay ratio and warm-up (``CPU_ALGO``) or PPO's as
     configured, and a final evaluation of ``CPU_EVAL_EPISODES`` episodes of at most ``CPU_EVAL_MAX_STEPS`` steps.
-    With only ``--total-steps`` given, just the env count shrinks. Prints a notice of what it changed."""
+    With only ``--total-steps`` given, just the env count shrinks. A value the user gave (``--replay-ratio``,
+    ``--eval-episodes``, ...) is kept. Prints a notice of what it changed."""
     import jax
 
     if jax.default_backend() != "cpu" or "--num-envs" in given:
@@ -223,16 +229,18 @@ def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
     short = "--total-steps" not in given
     if short:
         total = CPU_TOTAL_STEPS
-        loop = dataclasses.replace(
-            loop,
-            total_steps=total,
-            log_every=min(loop.log_every, total // 10),
-            eval_every=0,
-            eval_episodes=min(loop.eval_episodes, CPU_EVAL_EPISODES),
-            eval_max_steps=min(loop.eval_max_steps, CPU_EVAL_MAX_STEPS),
-        )
+        short_loop = {
+            "total_steps": total,
+            "log_every": min(loop.log_every, total // 10),
+            "eval_every": 0,
+            "eval_episodes": min(loop.eval_episodes, CPU_EVAL_EPISODES),
+            "eval_max_steps": min(loop.eval_max_steps, CPU_EVAL_MAX_STEPS),
+        }
+        loop = dataclasses.replace(loop, **_not_given(short_loop, given))
         names = {f.name for f in dataclasses.fields(algo)}
-        algo = dataclasses.replace(algo, **{k: v for k, v in CPU_ALGO.items() if k in names})
+        algo = dataclasses.replace(
+            algo, **_not_given({k: CPU_ALGO[k] for k in CPU_ALGO if k in names}, given)
+        )
         if args.probe is None and not any(g.startswith("--env.obs-type") for g in given):
             env = dataclasses.replace(env, obs_type="state")
     print(
