@@ -127,8 +127,8 @@ class ScriptedExpert:
 
     def __init__(self, env: CatheterNavigation, config: ExpertConfig = ExpertConfig()) -> None:
         phantoms = [sc.phantom for sc in env.pool.scenes] if env.pool is not None else [env.scene.phantom]
-        for phantom in phantoms:
-            if env.target_name not in phantom.centerlines:
+        for phantom, path in zip(phantoms, env.target_paths, strict=True):
+            if path is None:
                 raise ValueError(
                     f"the scripted expert follows the centerline to the target {env.target_name!r}, and phantom "
                     f"{phantom.name!r} has none (it has centerlines for {sorted(phantom.centerlines)})"
@@ -140,11 +140,10 @@ class ScriptedExpert:
             )
         self.env, self.config = env, config
         #: per phantom (one without a pool; a pool's in pool order): the target's path and the other branches
-        self.routes: list[tuple[GeodesicPath, list[Branch]]] = []
-        for k, phantom in enumerate(phantoms):
-            target = np.asarray(env.target_of(None if env.pool is None else k))
-            path = GeodesicPath(np.asarray(phantom.centerlines[env.target_name])[:, :3], target)
-            self.routes.append((path, other_branches(phantom, env.target_name, path)))
+        self.routes: list[tuple[GeodesicPath, list[Branch]]] = [
+            (path, other_branches(phantom, env.target_name, path))
+            for phantom, path in zip(phantoms, env.target_paths, strict=True)
+        ]
 
     def init(self) -> ExpertMemory:
         """One env's memory at the start of an episode."""

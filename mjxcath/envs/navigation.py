@@ -303,13 +303,16 @@ class CatheterNavigation(Env):
             self._lumen_radii = jnp.asarray(
                 np.stack([np.pad(r, (0, n - len(r)), constant_values=-1.0) for _, r in lumens]), jnp.float32
             )
-        # the target's centerline, for the geodesic distance of the shaping potential
+        # the target's centerline, for the geodesic distance of the shaping potential (and the scripted expert)
         paths = [
             None if cl is None else GeodesicPath(np.asarray(cl)[:, :3], np.asarray(t))
             for cl, t in zip(
                 (sc.phantom.centerlines.get(self.target_name) for sc in scenes), self._targets, strict=True
             )
         ]
+        #: per phantom (the pool's, in pool order; else the env's one) the path along its centerline to the
+        #: target, None where the phantom has no centerline to the target
+        self.target_paths: list[GeodesicPath | None] = paths
         self._path = paths[0]
         if config.shaping > 0 and any(p is None for p in paths):
             raise ValueError(
