@@ -12,7 +12,9 @@
 # wall-clock allowance in s, --time-limit-s; a stopped run goes on from its checkpoint when the ladder is run again),
 # SEED (ladder: default 0), RUNGS (ladder: NAME or NAME:SEED tokens, see below; default
 # "ddpg_asym_arch2 ddpg_pixels_arch2 ppo_pixels_arch2"), ARCHES (pool rungs: sampled training arches, default 32),
-# GEN_RUNS (generalise: more runs to evaluate on the held-out arches, e.g. the single-arch ladder runs).
+# GEN_RUNS (generalise: more runs to evaluate on the held-out arches, e.g. the single-arch ladder runs), EVAL (ladder:
+# 0 = train only, no 100-episode evaluation, table or critic check), TRAIN (ladder: 0 = evaluate and check the runs
+# as they are, no training).
 set -euo pipefail
 RUNS=${RUNS:-runs}
 export PYTHONUNBUFFERED=1
@@ -59,7 +61,8 @@ ladder)
   # from the scripted expert's demonstrations and a behaviour-cloned actor: docs/RESULTS.md "Demonstrations and
   # behaviour cloning"), ppo_demos_PHANTOM (PPO from pixels, 256 envs, started from the same clone with a value warm-up:
   # docs/RESULTS.md rung 2f; PHANTOM may be pool: the expert follows each episode's arch) and main (the README's
-  # main job: `mjxcath-train --num-envs 1024`, the built-in defaults).
+  # main job: `mjxcath-train --num-envs 1024`, the built-in defaults) and ablate_WHAT_PHANTOM (ddpg_pixels_PHANTOM to
+  # 100k env steps with one change WHAT of the recipe, below).
   # PHANTOM "pool": a pool of ARCHES procedural arches (seed 0, Types I and II), one drawn at every reset. Then, per
   # phantom, one batch of 100 evaluation episodes of 2,000 steps for its runs, from the same resets (each run's
   # eval.json / eval.md; the asymmetric actor needs only the pixels env; pool runs: `generalise` evaluates them),
@@ -88,6 +91,11 @@ ladder)
     [[ $token == *:* ]] && seed=${token#*:} name="${r}_s${token#*:}"
     phantom=${r##*_}
     [ "$r" = main ] && phantom=arch1  # the training default
+    groups[$phantom]+=" $RUNS/$name"
+    if [ "${TRAIN:-1}" = 0 ]; then  # TRAIN=0: evaluate the runs as they are
+      [ -f "$RUNS/$name/policy.npz" ] || { echo "TRAIN=0: $RUNS/$name has no policy.npz to evaluate" >&2 && exit 2; }
+      continue
+    fi
     case $r in
     main) rung "$name" "$seed" ddpg --num-envs 1024 & ;;
     ddpg_asym_*)
@@ -100,6 +108,23 @@ ladder)
     ddpg_pixels_pool) rung "$name" "$seed" ddpg --num-envs 1024 $(envflags pool) & ;;
     # shellcheck disable=SC2046
     ddpg_pixels_*) rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") & ;;
+    ablate_*)
+      # docs/RESULTS.md "Why each change matters": ddpg_pixels_PHANTOM to 100k env steps with one change of the
+      # recipe, compared at the in-training evaluations (50k, 100k); "recipe" is the rung itself
+      what=${r#ablate_} && what=${what%_*}
+      case $what in
+      recipe) change=() ;;
+      noshaping) change=(--env.shaping 0) ;;                                   # eq. (1) alone as the training reward
+      paperupdates) change=(--replay-ratio 0.0078125) ;;                       # the paper's 8 updates per 1024 env steps
+      longepisodes) change=(--env.train-episode-steps 2000 --env.no-stagger-starts) ;;  # no cap, all start together
+      notd3) change=(--target-noise 0 --no-twin-critics) ;;                    # neither TD3 piece
+      noproprio) change=(--env.no-proprio) ;;                                  # the image alone
+      noaugment) change=(--augment-shift 0) ;;                                 # no random-shift augmentation
+      *) echo "unknown ablation $what (recipe noshaping paperupdates longepisodes notd3 noproprio noaugment)" >&2 && exit 2 ;;
+      esac
+      # shellcheck disable=SC2046
+      rung "$name" "$seed" "${ddpg[@]}" $(envflags "$phantom") --total-steps 100000 "${change[@]}" &
+      ;;
     ddpg_demos_* | ppo_demos_*)
       # the scripted expert's demonstrations (recorded once per phantom), behaviour cloning on them, then from
       # pixels DDPG started from both (its actor from the clone, its replay from the demonstrations) or PPO
@@ -133,9 +158,9 @@ ladder)
       ;;
     *) echo "unknown rung $r" >&2 && exit 2 ;;
     esac
-    groups[$phantom]+=" $RUNS/$name"
   done
   wait
+  [ "${EVAL:-1}" = 0 ] && exit 0  # EVAL=0: training only (the ablations are read from their in-training evaluations)
   for phantom in "${!groups[@]}"; do
     [ "$phantom" = pool ] && continue  # `generalise` evaluates the pool runs
     # shellcheck disable=SC2086

@@ -28,20 +28,22 @@ done
 """
 
 
-def ladder(tmp_path, rungs: str) -> list[str]:
-    """The commands ``RUNGS=rungs experiments.sh ladder`` runs, in order."""
+def ladder(tmp_path, rungs: str, **env_vars: str) -> list[str]:
+    """The commands ``RUNGS=rungs experiments.sh ladder`` runs (with ``env_vars`` set), in order."""
     bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
+    bin_dir.mkdir(exist_ok=True)
     for name in ("python", "mjxcath-train", "mjxcath-eval"):
         (bin_dir / name).write_text(STUB)
         (bin_dir / name).chmod(0o755)
     log = tmp_path / "log"
+    log.unlink(missing_ok=True)
     env = dict(
         os.environ,
         PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
         STUB_LOG=str(log),
         RUNS=str(tmp_path / "runs"),
         RUNGS=rungs,
+        **env_vars,
     )
     subprocess.run(["bash", "scripts/experiments.sh", "ladder"], cwd=ROOT, env=env, check=True, timeout=120)
     return log.read_text().splitlines()
@@ -76,3 +78,68 @@ def test_ppo_on_the_pool_starts_from_the_experts_clone_recorded_on_the_pool(tmp_
 def test_the_ladder_refuses_an_unknown_rung(tmp_path) -> None:
     with pytest.raises(subprocess.CalledProcessError):
         ladder(tmp_path, "ddpg_nonsense")
+
+
+def test_an_ablation_rung_is_the_pixel_rung_to_100k_env_steps_with_its_one_change(tmp_path) -> None:
+    cmds = ladder(tmp_path, "ablate_recipe_arch2 ablate_noshaping_arch2 ablate_notd3_arch2:1", EVAL="0")
+    train = {c.split("--name ")[1].split()[0]: c.split() for c in cmds if c.startswith("mjxcath-train")}
+    assert set(train) == {"ablate_recipe_arch2", "ablate_noshaping_arch2", "ablate_notd3_arch2_s1"}
+
+    def last(argv: list[str], flag: str) -> str:  # the value the trainer reads: the last occurrence wins
+        return argv[len(argv) - 1 - argv[::-1].index(flag) + 1]
+
+    recipe, noshaping, notd3 = (
+        train[n] for n in ("ablate_recipe_arch2", "ablate_noshaping_arch2", "ablate_notd3_arch2_s1")
+    )
+    for argv in (recipe, noshaping, notd3):
+        assert last(argv, "--total-steps") == "100000" and last(argv, "--num-envs") == "256"
+        assert last(argv, "--env.phantom") == "arch2"
+
+    # each differs from the recipe's command by its own change alone
+    def without(argv: list[str], *drop: str) -> list[str]:  # argv less the flags in drop (and their values)
+        out, skip = [], False
+        for a in argv:
+            if skip:
+                skip = False
+            elif a in drop:
+                skip = a not in ("--no-twin-critics",)
+            else:
+                out.append(a)
+        return out
+
+    assert without(noshaping, "--name", "--env.shaping") == without(recipe, "--name")
+    assert without(notd3, "--name", "--seed", "--target-noise", "--no-twin-critics") == without(
+        recipe, "--name", "--seed"
+    )
+    assert last(noshaping, "--env.shaping") == "0" and "--env.shaping" not in recipe
+    assert (
+        "--no-twin-critics" in notd3 and last(notd3, "--target-noise") == "0" and last(notd3, "--seed") == "1"
+    )
+    assert "--no-twin-critics" not in recipe and "--target-noise" not in recipe
+    # EVAL=0: training only
+    assert not [c for c in cmds if c.startswith("mjxcath-eval") or "critic_check.py" in c or "table3.py" in c]
+
+
+def test_the_ladder_refuses_an_unknown_ablation(tmp_path) -> None:
+    with pytest.raises(subprocess.CalledProcessError):
+        ladder(tmp_path, "ablate_nonsense_arch2")
+
+
+def test_train_0_evaluates_and_checks_the_runs_as_they_are(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    with pytest.raises(subprocess.CalledProcessError):  # nothing trained yet
+        ladder(tmp_path, "ddpg_pixels_arch2:3", TRAIN="0")
+    for seed in (3, 4):
+        (runs / f"ddpg_pixels_arch2_s{seed}").mkdir(parents=True)
+        (runs / f"ddpg_pixels_arch2_s{seed}" / "policy.npz").touch()
+    cmds = ladder(tmp_path, "ddpg_pixels_arch2:3 ddpg_pixels_arch2:4", TRAIN="0")
+    assert not [c for c in cmds if c.startswith("mjxcath-train")]
+    evals = [c for c in cmds if c.startswith("mjxcath-eval")]
+    assert evals == [
+        f"mjxcath-eval {runs}/ddpg_pixels_arch2_s3 {runs}/ddpg_pixels_arch2_s4 --env.phantom arch2 "
+        "--env.obs-type pixels --episodes 100"
+    ]
+    assert sorted(c.split()[2] for c in cmds if "critic_check.py" in c) == [
+        f"{runs}/ddpg_pixels_arch2_s3",
+        f"{runs}/ddpg_pixels_arch2_s4",
+    ]
