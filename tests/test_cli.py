@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from mjxcath.algos.checkpoint import latest_checkpoint
-from mjxcath.algos.config import LoopConfig
 from mjxcath.algos.ddpg import DDPGConfig
 from mjxcath.algos.ppo import PPOConfig
 from mjxcath.cli import export, train
@@ -186,12 +185,19 @@ def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) 
         and short.loop.eval_every == 0  # one evaluation, at the end
     )
     assert "notice: no accelerator found" in capsys.readouterr().out
-    sized = train.cpu_default(args, {"--total-steps"})  # only the env count shrinks
-    assert (
-        sized.loop.num_envs == train.CPU_NUM_ENVS
-        and sized.algo == args.algo
-        and sized.env == args.env
-        and sized.loop.total_steps == LoopConfig().total_steps
+    # --total-steps alone sets the length of the same CPU run (not 1024 rendered envs at the GPU's settings)
+    sized = train.cpu_default(train.parse(["ddpg", "--total-steps", "80000"]), {"--total-steps"})
+    assert (sized.loop.num_envs, sized.loop.total_steps, sized.loop.log_every) == (
+        train.CPU_NUM_ENVS,
+        80000,
+        8000,
+    )
+    assert sized.env.obs_type == "state" and all(
+        getattr(sized.algo, k) == v for k, v in train.CPU_ALGO.items()
+    )
+    assert (sized.loop.eval_episodes, sized.loop.eval_max_steps) == (
+        train.CPU_EVAL_EPISODES,
+        train.CPU_EVAL_MAX_STEPS,
     )
     assert train.cpu_default(args, {"--num-envs"}) == args
     pixels = train.cpu_default(args, {"--env.obs-type"})  # an observation the user chose stays

@@ -218,40 +218,32 @@ def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
     for ``CPU_TOTAL_STEPS`` env steps from state observations (rendering and CNN updates on 1024 images take
     seconds per step on a CPU) on MuJoCo C, DDPG's batch, replay ratio and warm-up (``CPU_ALGO``) or PPO's as
     configured, and a final evaluation of ``CPU_EVAL_EPISODES`` episodes of at most ``CPU_EVAL_MAX_STEPS`` steps.
-    With only ``--total-steps`` given, just the env count shrinks. A value the user gave (``--replay-ratio``,
-    ``--eval-episodes``, ...) is kept. Prints a notice of what it changed."""
+    ``--total-steps`` alone sets the run's length and keeps the rest of this run (a longer CPU run from the state,
+    not 1024 rendered envs at the GPU's settings). A value the user gave (``--replay-ratio``, ``--eval-episodes``,
+    ``--env.obs-type``, ...) is kept. Prints a notice of what it chose."""
     import jax
 
     if jax.default_backend() != "cpu" or "--num-envs" in given:
         return args
     loop = dataclasses.replace(args.loop, num_envs=min(CPU_NUM_ENVS, args.loop.num_envs))
     algo, env = args.algo, args.env
-    short = "--total-steps" not in given
-    if short:
-        total = CPU_TOTAL_STEPS
-        short_loop = {
-            "total_steps": total,
-            "log_every": min(loop.log_every, total // 10),
-            "eval_every": 0,
-            "eval_episodes": min(loop.eval_episodes, CPU_EVAL_EPISODES),
-            "eval_max_steps": min(loop.eval_max_steps, CPU_EVAL_MAX_STEPS),
-        }
-        loop = dataclasses.replace(loop, **_not_given(short_loop, given))
-        names = {f.name for f in dataclasses.fields(algo)}
-        algo = dataclasses.replace(
-            algo, **_not_given({k: CPU_ALGO[k] for k in CPU_ALGO if k in names}, given)
-        )
-        if args.probe is None and not any(g.startswith("--env.obs-type") for g in given):
-            env = dataclasses.replace(env, obs_type="state")
+    total = loop.total_steps if "--total-steps" in given else CPU_TOTAL_STEPS
+    short_loop = {
+        "total_steps": total,
+        "log_every": min(loop.log_every, max(total // 10, 1)),
+        "eval_every": 0,
+        "eval_episodes": min(loop.eval_episodes, CPU_EVAL_EPISODES),
+        "eval_max_steps": min(loop.eval_max_steps, CPU_EVAL_MAX_STEPS),
+    }
+    loop = dataclasses.replace(loop, **_not_given(short_loop, given))
+    names = {f.name for f in dataclasses.fields(algo)}
+    algo = dataclasses.replace(algo, **_not_given({k: CPU_ALGO[k] for k in CPU_ALGO if k in names}, given))
+    if args.probe is None and not any(g.startswith("--env.obs-type") for g in given):
+        env = dataclasses.replace(env, obs_type="state")
     print(
-        f"notice: no accelerator found: --num-envs {loop.num_envs} --total-steps {loop.total_steps}"
-        + (
-            f" --env.obs-type {env.obs_type} (a short learning run on MuJoCo C; evaluation at the end, "
-            f"{loop.eval_episodes} episodes of <= {loop.eval_max_steps} steps)"
-            if short
-            else ""
-        )
-        + "; pass --num-envs / --total-steps to choose"
+        f"notice: no accelerator found: --num-envs {loop.num_envs} --total-steps {loop.total_steps} "
+        f"--env.obs-type {env.obs_type} (a learning run on MuJoCo C; evaluation at the end, "
+        f"{loop.eval_episodes} episodes of <= {loop.eval_max_steps} steps); pass --num-envs to choose the run"
     )
     return dataclasses.replace(args, algo=algo, loop=loop, env=env)
 
