@@ -140,7 +140,7 @@ def plot(run_dirs: list[str], out: str) -> str:
         for group in sib:
             label = group_label(group, sib)
             for col, (key, _, _) in enumerate(PANELS):
-                agg = aggregate([read_curve(os.path.join(r["dir"], "progress.csv"), key) for r in group])
+                agg = aggregate([read_curve(r["dir"], key) for r in group])
                 if not len(agg["step"]):
                     continue
                 scale = 100.0 if key == SUCCESS_KEY else 1.0
