@@ -170,7 +170,7 @@ def test_nothing_is_written_before_the_config_and_env_are_valid(tmp_path: os.Pat
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU default applies without an accelerator")
 def test_cpu_default_run_is_a_short_learning_run(capsys: pytest.CaptureFixture) -> None:
-    """Without --num-envs / --total-steps a CPU run is a short learning run from the state on MuJoCo C (a notice
+    """Without --num-envs a CPU run is a short learning run from the state on MuJoCo C (a notice
     says so); the GPU defaults stay."""
     args = train.TrainArgs()
     assert args.algo.replay_ratio == 0.125 and args.loop.num_envs == 1024 and args.env.obs_type == "pixels"

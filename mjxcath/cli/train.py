@@ -18,8 +18,9 @@ its recorded config, ending with the same parameters as an uninterrupted run; it
 stops at the next log boundary with a policy and a checkpoint) and refuses any other setting. A newest checkpoint that cannot be read is
 skipped (and moved to ``checkpoints.corrupt/``) for the one before, with a message. Every option is checked before
 anything is written (``check``); a run whose losses or parameters stop being finite stops with exit code 1 and
-saves nothing from that state (``mjxcath.algos.guard``). docs/RELIABILITY.md lists every case. Without an accelerator, a run given neither
-``--num-envs`` nor ``--total-steps`` is a short one (``cpu_default``; a notice says so). Data-parallel training
+saves nothing from that state (``mjxcath.algos.guard``). docs/RELIABILITY.md lists every case. Without an accelerator, a run not given
+``--num-envs`` is a CPU learning run from the state, short unless ``--total-steps`` says otherwise (``cpu_default``; a
+notice says so). Data-parallel training
 on the local devices of one host: ``--num-devices N`` (0 = all) splits the env batch across N devices.
 """
 
@@ -213,8 +214,8 @@ def _not_given(values: dict[str, object], given: set[str]) -> dict[str, object]:
 
 
 def cpu_default(args: TrainArgs, given: set[str]) -> TrainArgs:
-    """The run of a machine without an accelerator when the user did not size it (neither ``--num-envs`` nor
-    ``--total-steps``): a short learning run that shows the reward moving within minutes. ``CPU_NUM_ENVS`` envs
+    """The run of a machine without an accelerator when the user did not size its env batch (no ``--num-envs``):
+    a short learning run that shows the reward moving within minutes. ``CPU_NUM_ENVS`` envs
     for ``CPU_TOTAL_STEPS`` env steps from state observations (rendering and CNN updates on 1024 images take
     seconds per step on a CPU) on MuJoCo C, DDPG's batch, replay ratio and warm-up (``CPU_ALGO``) or PPO's as
     configured, and a final evaluation of ``CPU_EVAL_EPISODES`` episodes of at most ``CPU_EVAL_MAX_STEPS`` steps.
