@@ -91,6 +91,10 @@ ladder)
     [[ $token == *:* ]] && seed=${token#*:} name="${r}_s${token#*:}"
     phantom=${r##*_}
     [ "$r" = main ] && phantom=arch1  # the training default
+    case $r in  # a misspelt rung is named as such, also where nothing is trained (TRAIN=0)
+    main | ddpg_asym_* | ddpg_pixels_* | ablate_* | ddpg_demos_* | ppo_demos_* | ppo_pixels_*) ;;
+    *) echo "unknown rung $r (main ddpg_asym_P ddpg_pixels_P ablate_WHAT_P ddpg_demos_P ppo_demos_P ppo_pixels_P)" >&2 && exit 2 ;;
+    esac
     groups[$phantom]+=" $RUNS/$name"
     if [ "${TRAIN:-1}" = 0 ]; then  # TRAIN=0: evaluate the runs as they are
       [ -f "$RUNS/$name/policy.npz" ] || { echo "TRAIN=0: $RUNS/$name has no policy.npz to evaluate" >&2 && exit 2; }
@@ -156,7 +160,6 @@ ladder)
       rung "$name" "$seed" ppo $(envflags "$phantom") --num-envs 1024 --total-steps 3000000 --eval-every 500000 \
         --eval-episodes 20 --eval-max-steps 600 &
       ;;
-    *) echo "unknown rung $r" >&2 && exit 2 ;;
     esac
   done
   wait

@@ -45,7 +45,15 @@ def ladder(tmp_path, rungs: str, **env_vars: str) -> list[str]:
         RUNGS=rungs,
         **env_vars,
     )
-    subprocess.run(["bash", "scripts/experiments.sh", "ladder"], cwd=ROOT, env=env, check=True, timeout=120)
+    subprocess.run(
+        ["bash", "scripts/experiments.sh", "ladder"],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        timeout=120,
+        capture_output=True,
+        text=True,
+    )
     return log.read_text().splitlines()
 
 
@@ -75,9 +83,13 @@ def test_ppo_on_the_pool_starts_from_the_experts_clone_recorded_on_the_pool(tmp_
     assert sorted(c.split()[2] for c in checks) == [f"{runs}/ppo_demos_arch2_s1", f"{runs}/ppo_demos_pool"]
 
 
-def test_the_ladder_refuses_an_unknown_rung(tmp_path) -> None:
-    with pytest.raises(subprocess.CalledProcessError):
-        ladder(tmp_path, "ddpg_nonsense")
+@pytest.mark.parametrize("train", ["1", "0"])
+def test_the_ladder_refuses_an_unknown_rung(tmp_path, train) -> None:
+    with pytest.raises(subprocess.CalledProcessError) as err:
+        ladder(tmp_path, "ddpg_nonsense", TRAIN=train)
+    assert (
+        "unknown rung ddpg_nonsense" in err.value.stderr
+    )  # named as misspelt, not as a run without a policy
 
 
 def test_an_ablation_rung_is_the_pixel_rung_to_100k_env_steps_with_its_one_change(tmp_path) -> None:
