@@ -105,7 +105,13 @@ def test_script_on_a_trained_run(tmp_path: os.PathLike, capsys: pytest.CaptureFi
     learner, ts = ddpg.restore_learner(os.path.join(runs, "pm"), PointMassEnv())
     assert ts.buffer is None and ts.env_state is None and ts.noise is None and ts.stats is None
     assert int(ts.env_steps) == 32 and learner.policy_params(ts) is not None
-    assert "| step | episodes running | value | return-to-go | calibration ± its standard error |" in printed
+    assert (
+        "| step | episodes running | value | return-to-go | value - return | calibration ± its standard error |"
+        in printed
+    )
+    row0 = next(line for line in printed.splitlines() if line.startswith("| 0 |")).split("|")
+    value, ret, gap = float(row0[3]), float(row0[4]), float(row0[5])
+    assert gap == pytest.approx(value - ret, abs=2e-3)  # the gap in the return's units
     saved = json.load(open(out))
     assert saved["rows"][0]["step"] == 0.0 and saved["rows"][0]["episodes"] == 3.0
     assert all(np.isfinite(r["value"]) and np.isfinite(r["return_to_go"]) for r in saved["rows"])
