@@ -68,8 +68,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"{args.run_dir}: {record.algo}, {args.episodes} episodes, {ended:.0%} ended within {args.max_steps} steps"
     )
-    # the gap in the return's own units beside the relative one: where the return is near 0 (a slow policy's
-    # shaped return can be) the relative error has no scale, the gap still does
     print(
         "| step | episodes running | value | return-to-go | value - return | calibration ± its standard error |"
     )
@@ -77,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for r in rows:
         print(
             f"| {r['step']:.0f} | {r['episodes']:.0f} | {r['value']:.3f} | {r['return_to_go']:.3f} "
-            f"| {r['value'] - r['return_to_go']:+.3f} | {r['calibration']:+.1%} ± {r['calibration_se']:.1%} |"
+            f"| {r['gap']:+.3f} | {r['calibration']:+.1%} ± {r['calibration_se']:.1%} |"
         )
     if args.json:
         with open(args.json, "w") as f:

@@ -61,9 +61,9 @@ def test_return_to_go_and_table_by_hand() -> None:
     # the standard error of the per-episode differences: values 1 and 3 against returns 2 and 2 differ by -1 and
     # +1, so the calibration is 0 and its standard error std(ddof=1) / sqrt(2) / |2| = 0.5
     (row,) = value_profile_table({"value": [[1.0, 3.0]], "return_to_go": [[2.0, 2.0]], "alive": [[1, 1]]}, 1)
-    assert row["calibration"] == 0.0 and row["calibration_se"] == pytest.approx(0.5)
+    assert row["calibration"] == 0.0 and row["calibration_se"] == pytest.approx(0.5) and row["gap"] == 0.0
     (one,) = value_profile_table({"value": [[1.0, 3.0]], "return_to_go": [[2.0, 2.0]], "alive": [[1, 0]]}, 1)
-    assert np.isnan(one["calibration_se"]) and one["calibration"] == -0.5
+    assert np.isnan(one["calibration_se"]) and one["calibration"] == -0.5 and one["gap"] == -1.0
 
 
 def test_step_zero_is_the_evaluators_check() -> None:

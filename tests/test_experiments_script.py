@@ -87,9 +87,8 @@ def test_ppo_on_the_pool_starts_from_the_experts_clone_recorded_on_the_pool(tmp_
 def test_the_ladder_refuses_an_unknown_rung(tmp_path, train) -> None:
     with pytest.raises(subprocess.CalledProcessError) as err:
         ladder(tmp_path, "ddpg_nonsense", TRAIN=train)
-    assert (
-        "unknown rung ddpg_nonsense" in err.value.stderr
-    )  # named as misspelt, not as a run without a policy
+    # named as misspelt, not as a run without a policy
+    assert "unknown rung ddpg_nonsense" in err.value.stderr
 
 
 def test_an_ablation_rung_is_the_pixel_rung_to_100k_env_steps_with_its_one_change(tmp_path) -> None:

@@ -167,7 +167,8 @@ def make_value_profile(
 def value_profile_table(profile: dict[str, Any], every: int) -> list[dict[str, float]]:
     """Rows of a ``make_value_profile`` result (host arrays): at steps 0, ``every``, 2 ``every``, ... while
     some episode runs, over the episodes running at that step: ``step``, ``episodes``, ``value`` and
-    ``return_to_go`` (their means), ``calibration`` = ``(value - return_to_go) / |return_to_go|`` of the
+    ``return_to_go`` (their means), ``gap`` = ``value - return_to_go`` (in the return's units: readable where the
+    return is near 0 and a relative error has no scale), ``calibration`` = ``gap / |return_to_go|`` of the
     means (``eval/critic_calibration``'s form; step 0 is that check) and ``calibration_se``, its standard error
     over the episodes: the standard error of the mean of the per-episode differences ``value - return_to_go``
     over ``|return_to_go|`` (NaN with one episode). With a few dozen episodes whose returns spread widely (random
@@ -189,6 +190,7 @@ def value_profile_table(profile: dict[str, Any], every: int) -> list[dict[str, f
                 "episodes": float(n),
                 "value": v,
                 "return_to_go": g,
+                "gap": v - g,
                 "calibration": (v - g) / max(abs(g), 1e-6),
                 "calibration_se": se / max(abs(g), 1e-6),
             }
